@@ -1,0 +1,31 @@
+"""Taichi start-up for entry points (CLI, benchmarks, tests).  Library modules never call ``ti.init``."""
+import taichi as ti
+
+
+class ArchError(RuntimeError):
+    pass
+
+
+def init_taichi(arch: str = "cpu", precision: str = "f32", debug: bool = False, cpu_threads: int | None = None,
+                quiet: bool = True) -> str:
+    """Initialise Taichi on ``cpu``, ``cuda`` or ``auto`` (CUDA when a CUDA GPU is present, else CPU).
+
+    Returns the arch actually used.  ``cuda`` without a usable GPU raises :class:`ArchError` (Taichi would otherwise
+    fall back to the CPU silently).
+    """
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kw = dict(default_fp=fp, debug=debug, log_level=ti.WARN if quiet else ti.INFO)
+    if arch in ("cuda", "auto"):
+        try:
+            ti.init(arch=ti.cuda, enable_fallback=False, **kw)
+            return "cuda"
+        except Exception as e:  # taichi raises RuntimeError (no driver / no device)
+            if arch == "cuda":
+                raise ArchError(f"--arch cuda: no usable CUDA GPU ({str(e).splitlines()[0][:120]}); "
+                                "use --arch cpu or --arch auto") from None
+    if arch not in ("cpu", "auto", "cuda"):
+        raise ArchError(f"--arch {arch!r}: choose auto, cpu or cuda")
+    if cpu_threads:
+        kw["cpu_max_num_threads"] = int(cpu_threads)
+    ti.init(arch=ti.cpu, **kw)
+    return "cpu"

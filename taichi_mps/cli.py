@@ -1,0 +1,184 @@
+"""Command line: ``python -m taichi_mps CASE [options]`` and ``python -m taichi_mps --list``.
+
+Errors in the input (case keys, values, arch, output folder) print one line ``error: ...`` and exit with status 2;
+a run that fails numerically writes its summary with ``"status": "failed"`` and exits with status 1.
+"""
+import argparse
+import datetime
+import sys
+from pathlib import Path
+
+from .config import CaseError, list_cases, load_case, load_raw
+
+OUTPUT_ROOT = Path("output")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise CaseError(f"{message} (see python -m taichi_mps --help)")
+
+
+def build_parser():
+    p = _Parser(prog="python -m taichi_mps", description="GPU-accelerated MPS solver for violent free-surface flows.")
+    p.add_argument("case", nargs="?", help="case name (see --list) or path to a case .toml file")
+    p.add_argument("--list", action="store_true", help="list the available cases and exit")
+    p.add_argument("--arch", default="auto", choices=["auto", "cpu", "cuda"],
+                   help="auto = CUDA when a CUDA GPU is present, else CPU")
+    p.add_argument("--dim", type=int, choices=[2, 3], help="2-D or 3-D form of the case (default: the case's)")
+    p.add_argument("--l0", type=float, help="particle spacing in m (overrides numerics.l0)")
+    p.add_argument("--t-end", type=float, help="simulated end time in s (overrides numerics.t_end)")
+    p.add_argument("--precision", choices=["f32", "f64"], help="floating-point precision of the whole solver")
+    p.add_argument("--out", type=Path, help="run folder (default output/<case>/<run-name>/)")
+    p.add_argument("--overwrite", action="store_true", help="allow writing into an existing, non-empty --out folder")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a case key, e.g. --set numerics.gamma=0.05 (repeatable)")
+    p.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
+    p.add_argument("--debug", action="store_true", help="Taichi debug mode (bounds-checked fields, ~3x slower)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def _overrides(args) -> list[str]:
+    sets = list(args.set)
+    if args.l0 is not None:
+        if not args.l0 > 0:
+            raise CaseError(f"--l0: must be > 0, got {args.l0}")
+        sets.append(f"numerics.l0={args.l0!r}")
+    if args.t_end is not None:
+        if not args.t_end > 0:
+            raise CaseError(f"--t-end: must be > 0, got {args.t_end}")
+        sets.append(f"numerics.t_end={args.t_end!r}")
+    if args.precision:
+        sets.append(f'numerics.precision="{args.precision}"')
+    # overrides on the top level apply to both forms: also push them into dimN tables that the case defines
+    return sets
+
+
+def _resolve_run_dir(args, case) -> Path:
+    if args.out is not None:
+        out = args.out
+        if out.exists() and not out.is_dir():
+            raise CaseError(f"--out {out}: exists and is not a folder")
+        if out.exists() and any(out.iterdir()) and not args.overwrite:
+            raise CaseError(f"--out {out}: folder exists and is not empty; pass --overwrite or choose another folder")
+    else:
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        base = OUTPUT_ROOT / case.name / f"{case.dim}d-l0_{case.l0:g}-{case.precision}-{stamp}"
+        out, k = base, 1
+        while out.exists():
+            k += 1
+            out = base.with_name(f"{base.name}-{k}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise CaseError(f"--out {out}: cannot write there ({e.strerror})") from None
+    return out
+
+
+def _apply_dim_overrides(raw_sets: list[str], case_name: str, dim) -> list[str]:
+    """A --set/--l0 on numerics.* must win over the case's [dimN] table too: repeat it there."""
+    raw = load_raw(case_name)
+    d = dim if dim is not None else raw.get("dim", 2)
+    out = list(raw_sets)
+    key = f"dim{d}"
+    for s in raw_sets:
+        head = s.split("=", 1)[0].strip()
+        if head.split(".")[0] in ("geometry", "physics", "numerics", "output") and isinstance(raw.get(key), dict):
+            out.append(f"{key}.{s}")
+    return out
+
+
+def main(argv=None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if args.list:
+            for name, path in list_cases().items():
+                raw = load_raw(str(path))
+                print(f"{name:14s} {raw.get('description', '')}")
+            return 0
+        if not args.case:
+            raise CaseError("no case given; try python -m taichi_mps --list")
+        sets = _apply_dim_overrides(_overrides(args), args.case, args.dim)
+        case = load_case(args.case, dim=args.dim, overrides=sets)
+        if args.threads is not None and args.threads < 1:
+            raise CaseError(f"--threads: must be >= 1, got {args.threads}")
+        from .arch import ArchError, init_taichi
+        try:
+            arch = init_taichi(args.arch, case.precision, debug=args.debug, cpu_threads=args.threads)
+        except ArchError as e:
+            raise CaseError(str(e)) from None
+        _check_memory(case)
+        run_dir = _resolve_run_dir(args, case)
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return _run(case, run_dir, arch, quiet=args.quiet)
+
+
+def _check_memory(case):
+    """Refuse sizes that cannot fit before allocating anything (rough count from the geometry)."""
+    import math
+    vol = 1.0
+    for a in range(case.dim):
+        vol *= case.tank[a] + 6 * case.l0
+    n_est = vol / case.l0 ** case.dim
+    bytes_est = n_est * (600 if case.precision == "f32" else 1100)
+    import os
+    try:
+        avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        return
+    if bytes_est > 0.8 * avail:
+        raise CaseError(f"numerics.l0 = {case.l0}: about {n_est:.3g} particles need ~{bytes_est / 2**30:.1f} GiB, "
+                        f"more than this machine's {avail / 2**30:.1f} GiB; coarsen l0")
+
+
+def _run(case, run_dir, arch, quiet=False) -> int:
+    from .simulation import run_case
+    print(f"taichi_mps: case {case.name} ({case.dim}-D, l0 = {case.l0:g} m, {case.precision}, {arch}) -> {run_dir}")
+    progress, close = _progress(case, quiet)
+    try:
+        res = run_case(case, run_dir, arch=arch, progress=progress)
+    finally:
+        close()
+    s = res.summary
+    c = s["particles"]
+    ph = s["phase_time_s"]
+    tot = sum(ph.values()) or 1.0
+    print(f"particles: {c['fluid']} fluid, {c['wall']} wall, {c['ghost']} ghost ({c['total']} total); "
+          f"excluded {s['excluded_particles']}")
+    print(f"steps: {s['steps']} to t = {s['t']:.4g} s; wall time {s['wall_time_s']:.1f} s "
+          f"({s['time_per_step_ms']:.2f} ms/step, setup {s['setup_time_s']:.1f} s)")
+    print("time per phase: " + ", ".join(f"{k} {100 * v / tot:.0f}%" for k, v in ph.items()))
+    print(f"CG iterations: mean {s['cg_iterations_mean']:.1f}, max {s['cg_iterations_max']}, "
+          f"unconverged {s['cg_unconverged']}; max Courant {s['max_courant']:.3f}")
+    print(f"status: {s['status']}" + (f" ({s['message']})" if s["message"] else ""))
+    print(f"outputs: {run_dir}/case.toml, summary.json, probes.h5")
+    return 0 if s["status"] == "ok" else 1
+
+
+def _progress(case, quiet):
+    if quiet:
+        return None, lambda: None
+    if sys.stdout.isatty():
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("t = {task.completed:.3f} s"),
+                        TextColumn("{task.fields[info]}"), TimeRemainingColumn())
+        prog.start()
+        task = prog.add_task(case.name, total=case.t_end, info="")
+
+        def cb(t, t_end, info):
+            prog.update(task, completed=t, info=f"dt {info.dt:.2e} CG {info.cg.iterations}")
+
+        return cb, prog.stop
+    state = {"next": 0.0}
+
+    def cb(t, t_end, info):
+        if t >= state["next"]:
+            print(f"  t = {t:.3f} / {t_end:.3f} s  dt = {info.dt:.2e}  CG {info.cg.iterations}  "
+                  f"max|u| {info.max_speed:.3g} m/s", flush=True)
+            state["next"] += 0.1 * t_end
+    return cb, lambda: None

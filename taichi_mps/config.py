@@ -1,0 +1,481 @@
+"""Case files: loading, strict validation and the frozen configuration the solver is built from.
+
+A case is a TOML file (see ``cases/*.toml``) with the tables ``[geometry]``, ``[physics]``, ``[numerics]``,
+``[output]`` and a list ``[[probes]]``.  Coordinates are always written in 3-D form ``[x, y, z]`` (x along the tank,
+y across it, z up); the 2-D form of a case drops y.  Tables ``[dim2]`` and ``[dim3]`` hold overrides that apply only
+to that form (same structure as the top level), so one file describes both forms of a scene.
+
+Every key is checked on load: an unknown key, a wrong type, a zero or negative size, fluid outside the tank or an
+impossible radius raises :class:`CaseError` with a one-line message naming the key and what is allowed.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from dataclasses import dataclass, field, asdict
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
+
+
+class CaseError(ValueError):
+    """A case file or override that cannot be run; the message is one actionable line."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Schema.  Each entry: key -> (type, default, constraint).  `None` default = required.
+# Types: "float", "int", "bool", "str", "vec3" (3 floats), "vec2|3", "list", or a tuple of allowed strings.
+# ----------------------------------------------------------------------------------------------------------------
+_POS = "positive"
+_NONNEG = "nonnegative"
+_UNIT = "unit"  # in [0, 1]
+
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "geometry": {
+        "tank": ("vec3", None, _POS),          # inner size of the tank [length x, width y, height z] in m
+        "lid": ("bool", False, None),          # closed top (wall + ghost layers on top) or open
+        "headroom": ("float", 1.0, _NONNEG),   # open top: domain extends this far above the walls (m); beyond -> excluded
+        "ghost_layers": ("int", 2, _NONNEG),   # layers of ghost (dummy) particles behind the wall layer (paper: 2)
+        "fluid": ("list", None, None),         # [[geometry.fluid]] blocks: min, max
+        "obstacles": ("list", [], None),       # [[geometry.obstacles]] solid boxes: min, max
+    },
+    "physics": {
+        "density": ("float", 1000.0, _POS),
+        "viscosity": ("float", 1.0e-6, _NONNEG),  # kinematic, m^2/s
+        "gravity": ("float", 9.81, _NONNEG),      # magnitude, acting along -z
+    },
+    "numerics": {
+        "l0": ("float", None, _POS),              # initial particle spacing (m)
+        "dt": ("float", 0.0, _NONNEG),            # fixed/maximum time step (s); 0 = auto: courant * l0 / u_ref
+        "courant": ("float", 0.1, _POS),          # target Courant number u dt / l0 (with u_ref = sqrt(2 g H))
+        "adaptive_dt": ("bool", True, None),      # shrink dt so that max|u| dt / l0 <= courant
+        "max_courant": ("float", 0.5, _POS),      # hard stop above this Courant number
+        "re_pnd": ("float", 2.1, _POS),           # effective radius / l0 for PND, gradient, divergence, surface
+        "re_lap": ("float", 4.0, _POS),           # effective radius / l0 for the Laplacian (viscosity, PPE)
+        "gamma": ("float", 0.01, _UNIT),          # mixed source weight, eq. (8)
+        "beta_surface": ("float", 0.97, _UNIT),   # n* < beta n0 is a surface candidate
+        "beta_low": ("float", 0.80, _UNIT),       # n* < beta_low n0 is always surface
+        "alpha_surface": ("float", 0.9, _UNIT),   # |F| > alpha |F|0 confirms a candidate, eq. (11)-(12)
+        "compressibility": ("float", 1.0e-9, _NONNEG),  # quasi-compressibility (1/Pa) added to the PPE diagonal
+        "clamp_negative_pressure": ("bool", True, None),
+        "gradient": (("pmin", "sum"), "pmin", None),      # pressure-gradient model (sum = paper eq. 4)
+        "collision_distance": ("float", 0.8, _NONNEG),  # / l0; approaching pairs closer than this collide (0 = off)
+        "restitution": ("float", 0.2, _UNIT),            # coefficient of restitution of the collision model  # use max(p, 0) in the gradient (suppresses tensile clumping)
+        "cg_tol": ("float", 1.0e-6, _POS),        # relative residual |r| / |b|
+        "cg_max_iter": ("int", 2000, _POS),
+        "cg_check_every": ("int", 0, _NONNEG),    # iterations between residual checks; 0 = auto (1 on CPU, 8 on GPU)
+        "on_cg_failure": (("continue", "stop"), "continue", None),
+        "precision": (("f32", "f64"), "f32", None),
+        "t_end": ("float", 1.0, _POS),
+        "neighbour_capacity": ("float", 1.8, _POS),  # PPE row slots = capacity x lattice neighbour count
+    },
+    "output": {
+        "probe_interval": ("float", 0.005, _POS),  # s of simulated time between probe samples
+    },
+}
+
+PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
+    "pressure": {"name": ("str", None, None), "kind": ("str", None, None),
+                 "position": ("vec3", None, None), "radius": ("float", 1.6, _POS),
+                 "expected": ("float", 0.0, None)},
+    "wave_gauge": {"name": ("str", None, None), "kind": ("str", None, None),
+                   "position": ("vec3", None, None), "radius": ("float", 1.0, _POS)},
+    "front": {"name": ("str", None, None), "kind": ("str", None, None),
+              "axis": (("x", "y"), "x", None), "min_neighbours": ("int", 3, _NONNEG)},
+}
+
+TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
+            "reference": ("str", "", None)}
+SECTIONS = set(SCHEMA) | {"probes", "dim2", "dim3"}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Box:
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Probe:
+    name: str
+    kind: str
+    position: tuple[float, ...] = ()
+    radius: float = 0.0        # in units of l0
+    axis: int = 0
+    min_neighbours: int = 3
+    expected: float = 0.0
+
+
+@dataclass(frozen=True)
+class Case:
+    """A validated case in the form (2-D or 3-D) that will run.  Lengths in m, vectors of length ``dim``."""
+
+    name: str
+    description: str
+    reference: str
+    dim: int
+    tank: tuple[float, ...]
+    lid: bool
+    headroom: float
+    ghost_layers: int
+    fluid: tuple[Box, ...]
+    obstacles: tuple[Box, ...]
+    density: float
+    viscosity: float
+    gravity: float
+    l0: float
+    dt: float
+    courant: float
+    adaptive_dt: bool
+    max_courant: float
+    re_pnd: float
+    re_lap: float
+    gamma: float
+    beta_surface: float
+    beta_low: float
+    alpha_surface: float
+    compressibility: float
+    clamp_negative_pressure: bool
+    gradient: str
+    collision_distance: float
+    restitution: float
+    cg_tol: float
+    cg_max_iter: int
+    cg_check_every: int
+    on_cg_failure: str
+    precision: str
+    t_end: float
+    neighbour_capacity: float
+    probe_interval: float
+    probes: tuple[Probe, ...]
+    raw: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def u_ref(self) -> float:
+        """Velocity scale sqrt(2 g H) of the tallest fluid block (free fall from its top)."""
+        h = max(b.hi[-1] - b.lo[-1] for b in self.fluid) if self.fluid else 0.0
+        return math.sqrt(2.0 * max(self.gravity, 1e-12) * max(h, self.l0))
+
+    @property
+    def dt_max(self) -> float:
+        """The largest time step: the case's `dt`, or courant * l0 / u_ref when dt = 0 (auto)."""
+        return self.dt if self.dt > 0 else self.courant * self.l0 / self.u_ref
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("raw", None)
+        return d
+
+
+# ----------------------------------------------------------------------------------------------------------------
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _check_value(where: str, value: Any, typ, constraint):
+    def fail(msg):
+        raise CaseError(f"{where}: {msg}")
+
+    if isinstance(typ, tuple):
+        if value not in typ:
+            fail(f"{value!r} is not one of {', '.join(map(repr, typ))}")
+        return value
+    if typ == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail(f"expected a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            fail(f"must be finite, got {value}")
+    elif typ == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail(f"expected an integer, got {type(value).__name__} {value!r}")
+    elif typ == "bool":
+        if not isinstance(value, bool):
+            fail(f"expected true or false, got {value!r}")
+    elif typ == "str":
+        if not isinstance(value, str):
+            fail(f"expected a string, got {type(value).__name__} {value!r}")
+    elif typ == "vec3":
+        if (not isinstance(value, list) or len(value) != 3
+                or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in value)):
+            fail(f"expected 3 numbers [x, y, z], got {value!r}")
+        value = tuple(float(c) for c in value)
+        if not all(math.isfinite(c) for c in value):
+            fail(f"must be finite, got {value!r}")
+    elif typ == "list":
+        if not isinstance(value, list):
+            fail(f"expected a list of tables, got {type(value).__name__}")
+    if constraint == _POS:
+        vals = value if isinstance(value, tuple) else (value,)
+        if any(v <= 0 for v in vals):
+            fail(f"must be > 0, got {value!r}")
+    elif constraint == _NONNEG:
+        if value < 0:
+            fail(f"must be >= 0, got {value!r}")
+    elif constraint == _UNIT:
+        if not 0.0 <= value <= 1.0:
+            fail(f"must be between 0 and 1, got {value!r}")
+    return value
+
+
+def _check_table(where: str, table: Any, schema: dict) -> dict:
+    if not isinstance(table, dict):
+        raise CaseError(f"{where}: expected a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - set(schema))
+    if unknown:
+        raise CaseError(f"{where}: unknown key {unknown[0]!r}; valid keys: {', '.join(sorted(schema))}")
+    out = {}
+    for key, (typ, default, constraint) in schema.items():
+        if key in table:
+            out[key] = _check_value(f"{where}.{key}", table[key], typ, constraint)
+        elif default is None:
+            raise CaseError(f"{where}: missing required key {key!r}")
+        else:
+            out[key] = copy.deepcopy(default)
+    return out
+
+
+def _box(where: str, table: Any, dim: int) -> Box:
+    t = _check_table(where, table, {"min": ("vec3", None, None), "max": ("vec3", None, None)})
+    lo, hi = _project(t["min"], dim), _project(t["max"], dim)
+    for a in range(dim):
+        if not hi[a] > lo[a]:
+            raise CaseError(f"{where}: max must exceed min on every axis (axis {a}: {lo[a]} .. {hi[a]})")
+    return Box(lo, hi)
+
+
+def _project(v: tuple[float, ...], dim: int) -> tuple[float, ...]:
+    """[x, y, z] -> (x, y, z) in 3-D, (x, z) in 2-D."""
+    return tuple(v) if dim == 3 else (v[0], v[2])
+
+
+def _inside(b: Box, tank: tuple[float, ...], tol: float) -> bool:
+    return all(b.lo[a] >= -tol and b.hi[a] <= tank[a] + tol for a in range(len(tank)))
+
+
+def _overlap(a: Box, b: Box) -> bool:
+    return all(a.lo[k] < b.hi[k] and b.lo[k] < a.hi[k] for k in range(len(a.lo)))
+
+
+def resolve(raw: dict, dim: int | None = None) -> Case:
+    """Validate a raw case dictionary and return the :class:`Case` for dimension ``dim`` (default: the case's)."""
+    if not isinstance(raw, dict):
+        raise CaseError("case: expected a table at the top level")
+    unknown = sorted(set(raw) - SECTIONS - set(TOP_KEYS))
+    if unknown:
+        raise CaseError(f"case: unknown key {unknown[0]!r}; valid keys: {', '.join(sorted(SECTIONS | set(TOP_KEYS)))}")
+    top = {k: _check_value(k, raw[k], t, c) if k in raw else d for k, (t, d, c) in TOP_KEYS.items()}
+    dim = top["dim"] if dim is None else dim
+    if dim not in (2, 3):
+        raise CaseError(f"dim: must be 2 or 3, got {dim!r}")
+    merged = {k: v for k, v in raw.items() if k not in ("dim2", "dim3")}
+    over = raw.get(f"dim{dim}", {})
+    if not isinstance(over, dict):
+        raise CaseError(f"dim{dim}: expected a table")
+    bad = sorted(set(over) - set(SCHEMA) - {"probes"})
+    if bad:
+        raise CaseError(f"dim{dim}: unknown key {bad[0]!r}; valid keys: {', '.join(sorted(set(SCHEMA) | {'probes'}))}")
+    merged = _deep_merge(merged, over)
+    merged["dim"] = dim
+
+    sec = {s: _check_table(s, merged.get(s, {}), SCHEMA[s]) for s in SCHEMA}
+    g, ph, nu, out = sec["geometry"], sec["physics"], sec["numerics"], sec["output"]
+    tank = _project(g["tank"], dim)
+    l0 = nu["l0"]
+    for a, size in enumerate(tank):
+        if size < 2 * l0:
+            raise CaseError(f"geometry.tank: size {size} m on axis {a} is below 2 l0 = {2 * l0} m; refine numerics.l0")
+    tol = 1e-9 * max(tank)
+    fluid = tuple(_box(f"geometry.fluid[{i}]", b, dim) for i, b in enumerate(g["fluid"]))
+    if not fluid:
+        raise CaseError("geometry.fluid: the scene has no fluid block; add a [[geometry.fluid]] table with min and max")
+    for i, b in enumerate(fluid):
+        if not _inside(b, tank, tol):
+            raise CaseError(f"geometry.fluid[{i}]: block {list(b.lo)}..{list(b.hi)} lies outside the tank "
+                            f"0..{list(tank)}")
+        if any(b.hi[a] - b.lo[a] < l0 * (1 - 1e-9) for a in range(dim)):
+            raise CaseError(f"geometry.fluid[{i}]: block thinner than one particle spacing l0 = {l0} m")
+    for i in range(len(fluid)):
+        for j in range(i):
+            if _overlap(fluid[i], fluid[j]):
+                raise CaseError(f"geometry.fluid[{i}]: overlaps geometry.fluid[{j}]; fluid blocks must be disjoint")
+    obstacles = tuple(_box(f"geometry.obstacles[{i}]", b, dim) for i, b in enumerate(g["obstacles"]))
+    for i, ob in enumerate(obstacles):
+        if not _inside(ob, tank, tol):
+            raise CaseError(f"geometry.obstacles[{i}]: box lies outside the tank 0..{list(tank)}")
+        for j, b in enumerate(fluid):
+            if _overlap(ob, b):
+                raise CaseError(f"geometry.obstacles[{i}]: overlaps geometry.fluid[{j}]")
+    if not nu["re_lap"] > 1.0 or not nu["re_pnd"] > 1.0:
+        raise CaseError("numerics.re_pnd/re_lap: effective radii are in units of l0 and must exceed 1 "
+                        f"(got re_pnd={nu['re_pnd']}, re_lap={nu['re_lap']}); typical 2.1 and 4.0")
+    if max(nu["re_pnd"], nu["re_lap"]) > 8.0:
+        raise CaseError(f"numerics.re_lap: {max(nu['re_pnd'], nu['re_lap'])} l0 is impossibly large (max 8); "
+                        "typical 2.1 to 4.0")
+    if nu["beta_low"] > nu["beta_surface"]:
+        raise CaseError("numerics.beta_low: must not exceed numerics.beta_surface")
+    if nu["neighbour_capacity"] < 1.1:
+        raise CaseError("numerics.neighbour_capacity: must be >= 1.1 (slots per lattice neighbour)")
+
+    probes_raw = merged.get("probes", [])
+    if not isinstance(probes_raw, list):
+        raise CaseError("probes: expected a list of [[probes]] tables")
+    probes = []
+    names = set()
+    for i, p in enumerate(probes_raw):
+        where = f"probes[{i}]"
+        if not isinstance(p, dict):
+            raise CaseError(f"{where}: expected a table")
+        kind = p.get("kind")
+        if kind not in PROBE_SCHEMA:
+            raise CaseError(f"{where}.kind: {kind!r} is not one of {', '.join(map(repr, PROBE_SCHEMA))}")
+        t = _check_table(where, p, PROBE_SCHEMA[kind])
+        if not t["name"] or not t["name"].replace("_", "").isalnum():
+            raise CaseError(f"{where}.name: {t['name']!r} must be a non-empty name of letters, digits and _")
+        if t["name"] in names or t["name"] == "time":
+            raise CaseError(f"{where}.name: {t['name']!r} is used twice (or is the reserved 'time')")
+        names.add(t["name"])
+        kw = dict(name=t["name"], kind=kind)
+        if "position" in t:
+            pos = _project(t["position"], dim)
+            if kind == "wave_gauge":
+                pos = pos[:-1]
+            if any(pos[a] < -tol or pos[a] > tank[a] + tol for a in range(len(pos))):
+                raise CaseError(f"{where}.position: {list(t['position'])} lies outside the tank 0..{list(g['tank'])}")
+            kw["position"] = pos
+            kw["radius"] = t["radius"]
+        if kind == "pressure":
+            kw["expected"] = t["expected"]
+        if kind == "front":
+            if t["axis"] == "y" and dim == 2:
+                raise CaseError(f"{where}.axis: 'y' needs the 3-D form of the case (--dim 3)")
+            kw["axis"] = {"x": 0, "y": 1}[t["axis"]]
+            kw["min_neighbours"] = t["min_neighbours"]
+        probes.append(Probe(**kw))
+
+    # Snap the tank to a whole number of spacings so that fluid, wall and ghost particles form one lattice (no hole
+    # or seam in a wall); fluid blocks and wall probes follow the moved faces.  Exact when l0 divides the tank.
+    snapped = tuple(max(2, round(L / l0)) * l0 for L in tank)
+    fluid = tuple(Box(b.lo, tuple(min(b.hi[a], snapped[a]) for a in range(dim))) for b in fluid)
+    moved = []
+    for p in probes:
+        if p.position:
+            pos = tuple(snapped[a] if abs(p.position[a] - tank[a]) <= tol else min(p.position[a], snapped[a])
+                        for a in range(len(p.position)))
+            p = Probe(**{**p.__dict__, "position": pos})
+        moved.append(p)
+    probes, tank = moved, snapped
+
+    return Case(name=top["name"], description=top["description"], reference=top["reference"], dim=dim,
+                tank=tank, lid=g["lid"], headroom=g["headroom"], ghost_layers=g["ghost_layers"], fluid=fluid,
+                obstacles=obstacles, **ph, **{k: v for k, v in nu.items()}, probe_interval=out["probe_interval"],
+                probes=tuple(probes), raw=merged)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``--set section.key=value`` (value in TOML syntax; bare words are taken as strings)."""
+    if "=" not in text:
+        raise CaseError(f"--set {text!r}: expected section.key=value, e.g. numerics.gamma=0.05")
+    key, val = text.split("=", 1)
+    path = [p for p in key.strip().split(".")]
+    if len(path) < 2 or not all(path):
+        raise CaseError(f"--set {text!r}: key must be section.key (sections: {', '.join(sorted(SCHEMA))}, dim2, dim3)")
+    try:
+        value = tomllib.loads(f"v = {val.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = val.strip()
+    return path, value
+
+
+def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+    raw = copy.deepcopy(raw)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = raw
+        for p in path[:-1]:
+            if p not in SECTIONS:
+                raise CaseError(f"--set {text!r}: unknown section {p!r}; valid: {', '.join(sorted(SCHEMA))}, dim2, dim3")
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise CaseError(f"--set {text!r}: {p!r} is not a table")
+        node[path[-1]] = value
+    return raw
+
+
+def list_cases() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(CASES_DIR.glob("*.toml"))}
+
+
+def load_raw(name_or_path: str) -> dict:
+    """Read a case by registry name (``cases/NAME.toml``) or by path to a TOML file."""
+    p = Path(name_or_path)
+    if not (p.suffix == ".toml" and p.exists()):
+        cases = list_cases()
+        if name_or_path not in cases:
+            raise CaseError(f"unknown case {name_or_path!r}; available: {', '.join(cases)} (or a path to a .toml file)")
+        p = cases[name_or_path]
+    try:
+        with open(p, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError(f"{p}: not valid TOML ({e})") from None
+    raw.setdefault("name", p.stem)
+    return raw
+
+
+def load_case(name_or_path: str, dim: int | None = None, overrides: list[str] = ()) -> Case:
+    return resolve(apply_overrides(load_raw(name_or_path), list(overrides)), dim)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+def dump_toml(d: dict) -> str:
+    """Write the (restricted) structure of a case as TOML: scalars, arrays of scalars, tables, arrays of tables."""
+
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        raise TypeError(v)
+
+    lines: list[str] = []
+
+    def table(prefix, t):
+        simple = {k: v for k, v in t.items() if not isinstance(v, dict) and not _is_table_list(v)}
+        for k, v in simple.items():
+            lines.append(f"{k} = {val(v)}")
+        for k, v in t.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                lines.append(f"\n[{name}]")
+                table(name, v)
+            elif _is_table_list(v):
+                for item in v:
+                    lines.append(f"\n[[{name}]]")
+                    table(name, item)
+
+    table("", d)
+    return "\n".join(lines) + "\n"
+
+
+def _is_table_list(v) -> bool:
+    return isinstance(v, list) and len(v) > 0 and all(isinstance(x, dict) for x in v)

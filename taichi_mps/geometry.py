@@ -1,0 +1,106 @@
+"""Initial particle sets built from a case: fluid blocks, the tank's wall and ghost layers, box obstacles.
+
+Conventions (all in numpy, before any Taichi field exists):
+
+* The tank's inner faces are the planes x_a = 0 and x_a = L_a.  Fluid particles sit at lo + (i + 1/2) l0 inside their
+  block, so a block holds floor(size / l0) particles per axis and its volume is that count times l0^D.
+* The tank is a whole number of spacings on each axis (``config.resolve`` snaps it to round(L / l0) l0), so the
+  fluid, wall and ghost particles form one lattice and every wall particle has the lattice PND n0.
+* The wall layer sits half a spacing behind each inner face (at -l0/2 and L + l0/2): its particles take part in the
+  PPE (seed paper section II.F).  Behind it lie ``ghost_layers`` layers of ghost (dummy) particles that complete
+  the particle number density near the wall; their pressure is interpolated, not solved.
+* An open tank (``lid = false``) has no top layers; the simulation domain extends ``headroom`` above the walls.
+* Box obstacles are solid blocks in the tank: their outer layer is wall, the next ``ghost_layers`` are ghosts.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Case
+
+FLUID, WALL, GHOST = 0, 1, 2
+KIND_NAMES = {FLUID: "fluid", WALL: "wall", GHOST: "ghost"}
+
+
+@dataclass
+class ParticleSet:
+    x: np.ndarray          # (N, dim) positions
+    kind: np.ndarray       # (N,) FLUID / WALL / GHOST
+    domain_lo: np.ndarray  # (dim,) lower corner of the simulation domain
+    domain_hi: np.ndarray  # (dim,) upper corner
+
+    def count(self, kind: int) -> int:
+        return int(np.count_nonzero(self.kind == kind))
+
+
+def _block_axis(lo: float, hi: float, l0: float) -> np.ndarray:
+    n = int(np.floor((hi - lo) / l0 + 1e-6))
+    return lo + (np.arange(n) + 0.5) * l0
+
+
+def fluid_particles(case: Case) -> np.ndarray:
+    blocks = []
+    for b in case.fluid:
+        axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
+        blocks.append(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim))
+    return np.concatenate(blocks) if blocks else np.zeros((0, case.dim))
+
+
+def tank_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and ghost particles of the tank: a shell of ``1 + ghost_layers`` layers around the inner box."""
+    l0, dim, layers = case.l0, case.dim, 1 + case.ghost_layers
+    coords, depth = [], []
+    for a in range(dim):
+        n = int(round(case.tank[a] / l0))  # the tank is a whole number of spacings (config.resolve snaps it)
+        inner = (np.arange(n) + 0.5) * l0
+        below = -(np.arange(layers) + 0.5) * l0
+        above = case.tank[a] + (np.arange(layers) + 0.5) * l0
+        top_open = a == dim - 1 and not case.lid
+        c = np.concatenate([below[::-1], inner] + ([] if top_open else [above]))
+        d = np.concatenate([np.arange(layers, 0, -1), np.zeros(n, int)] + ([] if top_open else [np.arange(1, layers + 1)]))
+        coords.append(c)
+        depth.append(d)
+    grids = np.meshgrid(*coords, indexing="ij")
+    dgrids = np.meshgrid(*depth, indexing="ij")
+    x = np.stack(grids, axis=-1).reshape(-1, dim)
+    k = np.max(np.stack(dgrids, axis=-1).reshape(-1, dim), axis=1)
+    keep = k > 0
+    x, k = x[keep], k[keep]
+    kind = np.where(k == 1, WALL, GHOST)
+    return x, kind
+
+
+def obstacle_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
+    xs, kinds = [], []
+    for b in case.obstacles:
+        axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
+        idx = [np.arange(len(ax)) for ax in axes]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim)
+        # depth from the box surface, in layers (1 = outermost)
+        dg = [np.minimum(i, len(i) - 1 - i) + 1 for i in idx]
+        d = np.min(np.stack(np.meshgrid(*dg, indexing="ij"), axis=-1).reshape(-1, case.dim), axis=1)
+        keep = d <= 1 + case.ghost_layers
+        xs.append(g[keep])
+        kinds.append(np.where(d[keep] == 1, WALL, GHOST))
+    if not xs:
+        return np.zeros((0, case.dim)), np.zeros(0, int)
+    return np.concatenate(xs), np.concatenate(kinds)
+
+
+def build_particles(case: Case) -> ParticleSet:
+    """All particles of the scene, fluid first, then tank walls/ghosts, then obstacles."""
+    xf = fluid_particles(case)
+    xw, kw = tank_particles(case)
+    xo, ko = obstacle_particles(case)
+    x = np.concatenate([xf, xw, xo])
+    kind = np.concatenate([np.full(len(xf), FLUID), kw, ko]).astype(np.int32)
+    layers = 1 + case.ghost_layers
+    pad = (layers + 1) * case.l0
+    lo = np.full(case.dim, -pad)
+    hi = np.array(case.tank, dtype=float) + pad
+    if not case.lid:
+        hi[-1] = case.tank[-1] + max(case.headroom, pad)
+    return ParticleSet(x=x, kind=kind, domain_lo=lo, domain_hi=hi)

@@ -1,0 +1,246 @@
+"""Step 6: the pressure Poisson equation with the mixed source term (seed paper eq. 8), solved by Jacobi-PCG.
+
+Discretisation.  With the Laplacian model eq. (6), c = 2D / (n0 lambda) and W_ij = W(r_ij; re_lap),
+
+    c * sum_j W_ij (p_j - p_i) = (1 - gamma) rho/dt <div u*>_i - gamma rho/dt^2 (n*_i - n0)/n0        (8)
+
+Unknowns are the fluid and wall particles that are not on the free surface.  Surface particles carry the Dirichlet
+value p = 0 and are *eliminated*: they add W_ij to the diagonal of row i and nothing else.  Ghost particles are left
+out of the sums (a zero-flux wall).  Dividing by -c gives the symmetric positive definite system
+
+    A_ii = sum_{j unknown or surface} W_ij + rho alpha / (c dt^2),   A_ij = -W_ij (j unknown),   b_i = -RHS_i / c
+
+where alpha is a small quasi-compressibility (Tanaka & Masunaga 2010, the paper's ref. [13]) that keeps A definite
+for a fluid region cut off from every surface particle.  A is stored row-wise in slot-major fields ``(K, N)`` (the
+column index and weight of slot k of every row are contiguous in memory), assembled once per step.
+
+CG: Jacobi preconditioner, warm start from the last pressure, relative tolerance |r| <= tol |b|, work fields
+allocated once, alpha/beta/residual kept in 0-D device fields (dot products accumulated in f64), residual read by
+the host only every ``check_every`` iterations.  Non-unknown entries of every CG vector stay 0, so the iteration acts
+on the unknowns' subspace only.
+"""
+
+import math
+from dataclasses import dataclass
+
+import taichi as ti
+
+from .geometry import FLUID, GHOST, WALL
+from .operators import weight
+
+
+@dataclass
+class SolveStats:
+    iterations: int
+    residual: float
+    converged: bool
+    unknowns: int
+
+
+class NeighbourOverflow(RuntimeError):
+    pass
+
+
+@ti.data_oriented
+class PressureSolver:
+    def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
+                 slots: int, tol: float, max_iter: int, check_every: int):
+        self.s, self.grid, self.ops = state, grid, ops
+        N, real = state.N, state.real
+        self.rho = density
+        self.g = gravity
+        self.gamma = gamma
+        self.alpha_c = compressibility
+        self.K = int(slots)
+        self.tol = tol
+        self.max_iter = max_iter
+        self.check_every = max(1, check_every)
+        self.unknown = ti.field(ti.i32, shape=N)
+        self.b = ti.field(real, shape=N)
+        self.r = ti.field(real, shape=N)
+        self.z = ti.field(real, shape=N)
+        self.d = ti.field(real, shape=N)
+        self.q = ti.field(real, shape=N)
+        self.diag = ti.field(real, shape=N)
+        self.inv_diag = ti.field(real, shape=N)
+        self.cnt = ti.field(ti.i32, shape=N)
+        self.col = ti.field(ti.i32, shape=(self.K, N))   # slot-major: consecutive rows of one slot are adjacent
+        self.val = ti.field(real, shape=(self.K, N))
+        self.overflow = ti.field(ti.i32, shape=())
+        self.n_unknown = ti.field(ti.i32, shape=())
+        for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta"):
+            setattr(self, name, ti.field(ti.f64, shape=()))
+
+    # ---------------------------------------------------------------------------------------------------------
+    @ti.func
+    def _lap_row_term(self, i, j, xij, r):
+        """Assembly task: diagonal weight of j (unknown or surface, never ghost); store off-diagonal if unknown."""
+        w = weight(r, self.ops.re_lap)
+        out = 0.0
+        if w > 0 and self.s.kind[j] != GHOST:
+            out = w
+            if self.unknown[j]:
+                k = self.cnt[i]
+                if k < self.K:
+                    self.col[k, i] = j
+                    self.val[k, i] = -w
+                    self.cnt[i] = k + 1
+                else:
+                    ti.atomic_add(self.overflow[None], 1)
+        return out
+
+    @ti.kernel
+    def assemble(self, dt: ti.f64):
+        """Source term b (eq. 8) and matrix rows of A for every unknown; zero everywhere else."""
+        self.overflow[None] = 0
+        self.n_unknown[None] = 0
+        for i in self.b:
+            self.cnt[i] = 0
+            self.b[i] = 0.0
+            self.diag[i] = 1.0
+            self.inv_diag[i] = 0.0
+            if self.unknown[i]:
+                ti.atomic_add(self.n_unknown[None], 1)
+                div = self.ops.c_grad * self.grid.for_each_neighbour(i, self.s.x, self.ops.div_v_term, 0.0)
+                dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
+                rhs = (1.0 - self.gamma) * self.rho / dt * div - self.gamma * self.rho / (dt * dt) * dn
+                self.b[i] = -rhs / self.ops.c_lap
+                diag = self.grid.for_each_neighbour(i, self.s.x, self._lap_row_term, 0.0)
+                diag += self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
+                self.diag[i] = diag
+                self.inv_diag[i] = 1.0 / diag if diag > 0 else 0.0
+            elif self.s.kind[i] != GHOST:
+                self.s.p[i] = 0.0  # Dirichlet value of surface (and excluded) particles
+
+    @ti.func
+    def _apply(self, i, vec: ti.template()):
+        """(A vec)_i for an unknown row i."""
+        acc = self.diag[i] * vec[i]
+        for k in range(self.cnt[i]):
+            acc += self.val[k, i] * vec[self.col[k, i]]
+        return acc
+
+    # -- PCG kernels ----------------------------------------------------------------------------------------------
+    @ti.kernel
+    def _cg_init(self):
+        self.bb[None] = 0.0
+        self.rz_new[None] = 0.0
+        self.rr[None] = 0.0
+        for i in self.b:
+            if self.unknown[i]:
+                ri = self.b[i] - self._apply(i, self.s.p)
+                zi = ri * self.inv_diag[i]
+                self.r[i] = ri
+                self.z[i] = zi
+                self.d[i] = zi
+                self.bb[None] += ti.cast(self.b[i], ti.f64) ** 2
+                self.rz_new[None] += ti.cast(ri, ti.f64) * zi
+                self.rr[None] += ti.cast(ri, ti.f64) ** 2
+            else:
+                self.r[i] = 0.0
+                self.z[i] = 0.0
+                self.d[i] = 0.0
+                self.q[i] = 0.0
+
+    @ti.kernel
+    def _cg_matvec(self):
+        self.rz[None] = self.rz_new[None]
+        self.pq[None] = 0.0
+        for i in self.d:
+            if self.unknown[i]:
+                qi = self._apply(i, self.d)
+                self.q[i] = qi
+                self.pq[None] += ti.cast(self.d[i], ti.f64) * qi
+
+    @ti.kernel
+    def _cg_update(self):
+        a = 0.0
+        if self.pq[None] != 0.0:
+            a = self.rz[None] / self.pq[None]
+        self.alpha[None] = a
+        self.rz_new[None] = 0.0
+        self.rr[None] = 0.0
+        for i in self.d:
+            if self.unknown[i]:
+                al = ti.cast(self.alpha[None], self.s.real)
+                self.s.p[i] += al * self.d[i]
+                ri = self.r[i] - al * self.q[i]
+                zi = ri * self.inv_diag[i]
+                self.r[i] = ri
+                self.z[i] = zi
+                self.rz_new[None] += ti.cast(ri, ti.f64) * zi
+                self.rr[None] += ti.cast(ri, ti.f64) ** 2
+
+    @ti.kernel
+    def _cg_direction(self):
+        bt = 0.0
+        if self.rz[None] != 0.0:
+            bt = self.rz_new[None] / self.rz[None]
+        self.beta[None] = bt
+        for i in self.d:
+            if self.unknown[i]:
+                self.d[i] = self.z[i] + ti.cast(self.beta[None], self.s.real) * self.d[i]
+
+    @ti.kernel
+    def _zero_unknowns(self):
+        for i in self.b:
+            if self.unknown[i]:
+                self.s.p[i] = 0.0
+
+    def cg(self) -> SolveStats:
+        """Solve A p = b in place in ``state.p`` (warm start from its current values)."""
+        self._cg_init()
+        bb = self.bb[None]
+        nu = self.n_unknown[None]
+        if bb == 0.0:
+            self._zero_unknowns()
+            return SolveStats(0, 0.0, True, nu)
+        target = (self.tol ** 2) * bb
+        rr = self.rr[None]
+        it = 0
+        while rr > target and it < self.max_iter:
+            for _ in range(min(self.check_every, self.max_iter - it)):
+                self._cg_matvec()
+                self._cg_update()
+                self._cg_direction()
+                it += 1
+            rr = self.rr[None]
+            if not math.isfinite(rr):
+                break
+        res = math.sqrt(rr / bb) if math.isfinite(rr) else float("nan")
+        return SolveStats(it, res, bool(rr <= target), nu)
+
+    # -- ghosts -----------------------------------------------------------------------------------------------------
+    @ti.func
+    def _ghost_term(self, i, j, xij, r):
+        """Hydrostatically corrected pressure of a fluid/wall neighbour, weighted by W(r; re_pnd)."""
+        w = weight(r, self.ops.re_pnd)
+        out = ti.Vector([0.0, 0.0], dt=self.s.real)
+        if w > 0 and self.s.kind[j] != GHOST:
+            pj = 0.0  # a surface neighbour is dry: it carries its Dirichlet value, with no hydrostatic shift
+            if self.unknown[j]:
+                # p_i = p_j + rho g (z_j - z_i), with x_ij = x_j - x_i
+                pj = self.s.p[j] + self.rho * self.g * xij[self.s.dim - 1]
+            out = ti.Vector([w * pj, w], dt=self.s.real)
+        return out
+
+    @ti.kernel
+    def interpolate_ghosts(self):
+        """Ghost pressure: W-weighted mean of fluid/wall neighbour pressures, shifted hydrostatically, clamped >= 0."""
+        for i in self.b:
+            if self.s.kind[i] == GHOST and self.s.active[i]:
+                acc = self.grid.for_each_neighbour(i, self.s.x, self._ghost_term, ti.Vector([0.0, 0.0], dt=self.s.real))
+                pg = 0.0
+                if acc[1] > 0:
+                    pg = ti.max(acc[0] / acc[1], 0.0)
+                self.s.p[i] = pg
+
+    def solve(self, dt: float) -> SolveStats:
+        self.assemble(dt)
+        if self.overflow[None] > 0:
+            raise NeighbourOverflow(
+                f"PPE row capacity exceeded ({self.overflow[None]} neighbours dropped, {self.K} slots per row): "
+                "particles are over-compressed; reduce numerics.dt or raise numerics.neighbour_capacity")
+        stats = self.cg()
+        self.interpolate_ghosts()
+        return stats

@@ -1,0 +1,101 @@
+"""In-run measurements (recorded in ``probes.h5``), computed on the device by brute-force reductions.
+
+* ``pressure``   mean pressure of the fluid *and wall* particles within ``radius`` l0 of the sensor point.  A sensor on
+  a wall face thus averages the wall layer (half a spacing behind the face) and the first fluid layer (half a spacing
+  in front of it), and reads the wall pressure even when it sits beside the wall particles.  Ghosts are left out
+  (their pressure is interpolated).  No particle in range -> 0.
+* ``wave_gauge`` free-surface height at (x[, y]): the top of the highest fluid particle (centre + l0/2) within a
+  horizontal distance ``radius`` l0 of the gauge; 0 when the column is dry.
+* ``front``      the water front along x (or y): the furthest leading edge (centre + l0/2) among fluid particles that
+  have at least ``min_neighbours`` fluid neighbours within re_pnd, so that a few detached droplets do not count.
+
+All positions are measured from the tank's inner faces (x = 0 is the inner face of the upstream wall).
+"""
+import numpy as np
+import taichi as ti
+
+from .geometry import FLUID, WALL
+from .operators import weight
+
+
+@ti.data_oriented
+class ProbeSet:
+    def __init__(self, solver, probes):
+        self.solver = solver
+        self.s = solver.state
+        self.grid = solver.grid
+        self.dim = solver.dim
+        self.l0 = solver.case.l0
+        self.probes = list(probes)
+        self.names = [p.name for p in self.probes]
+        self._sum = ti.field(ti.f64, shape=())
+        self._cnt = ti.field(ti.i32, shape=())
+        self._max = ti.field(ti.f64, shape=())
+
+    def _pad(self, pos):
+        v = list(pos) + [0.0] * (3 - len(pos))
+        return v[0], v[1], v[2]
+
+    @ti.kernel
+    def _pressure(self, c0: ti.f64, c1: ti.f64, c2: ti.f64, radius: ti.f64) -> ti.f64:
+        self._sum[None] = 0.0
+        self._cnt[None] = 0
+        c = ti.Vector([c0, c1, c2])
+        for i in self.s.x:
+            k = self.s.kind[i]
+            if self.s.active[i] and (k == FLUID or k == WALL):
+                d2 = 0.0
+                for a in ti.static(range(self.dim)):
+                    d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
+                if d2 < radius * radius:
+                    self._sum[None] += ti.cast(self.s.p[i], ti.f64)
+                    self._cnt[None] += 1
+        out = 0.0
+        if self._cnt[None] > 0:
+            out = self._sum[None] / self._cnt[None]
+        return out
+
+    @ti.kernel
+    def _wave_gauge(self, c0: ti.f64, c1: ti.f64, radius: ti.f64) -> ti.f64:
+        self._max[None] = -1e30
+        c = ti.Vector([c0, c1])
+        for i in self.s.x:
+            if self.s.active[i] and self.s.kind[i] == FLUID:
+                d2 = 0.0
+                for a in ti.static(range(self.dim - 1)):
+                    d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
+                if d2 < radius * radius:
+                    ti.atomic_max(self._max[None], ti.cast(self.s.x[i][self.dim - 1], ti.f64))
+        return self._max[None]
+
+    @ti.func
+    def _fluid_nb(self, i, j, xij, r):
+        out = 0
+        if self.s.kind[j] == FLUID and r < self.solver.re_pnd:
+            out = 1
+        return out
+
+    @ti.kernel
+    def _front(self, axis: ti.i32, min_nb: ti.i32) -> ti.f64:
+        self._max[None] = -1e30
+        for i in self.s.x:
+            if self.s.active[i] and self.s.kind[i] == FLUID:
+                nb = self.grid.for_each_neighbour(i, self.s.x, self._fluid_nb, 0)
+                if nb >= min_nb:
+                    ti.atomic_max(self._max[None], ti.cast(self.s.x[i][axis], ti.f64))
+        return self._max[None]
+
+    def sample(self) -> np.ndarray:
+        """One value per probe, in the order of ``names``."""
+        out = []
+        for p in self.probes:
+            if p.kind == "pressure":
+                out.append(self._pressure(*self._pad(p.position), p.radius * self.l0))
+            elif p.kind == "wave_gauge":
+                pos = list(p.position) + [0.0]
+                z = self._wave_gauge(pos[0], pos[1], p.radius * self.l0)
+                out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
+            elif p.kind == "front":
+                x = self._front(p.axis, p.min_neighbours)
+                out.append(x + 0.5 * self.l0 if x > -1e29 else 0.0)
+        return np.array(out, dtype=np.float64)

@@ -1,0 +1,294 @@
+"""The MPS time step: the eight steps of the seed paper's section III, one ``ti.kernel`` (or kernel group) each.
+
+    1. neighbour search        grid.build at x^n                                   (grid.py)
+    2. explicit forces         a_i = nu <lap u>_i + g                               eq. (6)
+    3. temporary velocity      u* = u^n + dt a,  x* = x^n + dt u*    (then the grid is rebuilt at x*)
+    4. particle number density n*_i = sum_j W(r*_ij)                                eq. (9)
+    5. free-surface detection  n* < beta_low n0, or n* < beta n0 and |F| > alpha |F|0   eq. (10)-(12)
+    6. pressure Poisson eq.    mixed source, wall particles solved, ghosts interpolated  eq. (8)   (pressure.py)
+    7. pressure gradient       g_i = -1/rho <grad p>_i                              eq. (4)
+    8. final update            u^{n+1} = u* + dt g,  x^{n+1} = x* + dt^2 g
+
+Only fluid particles move; wall and ghost particles are fixed.  The solver owns Taichi fields and kernels only: it
+never imports output, plotting or rendering, and it never calls ``ti.init``.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from .config import Case
+from .geometry import FLUID, GHOST, WALL, ParticleSet, build_particles
+from .grid import NeighbourGrid
+from .lattice import lattice_constants
+from .operators import Operators
+from .pressure import PressureSolver, SolveStats
+from .state import ParticleState
+
+PHASES = ("neighbour_search", "explicit_forces", "temporary_velocity", "pnd", "surface_detection",
+          "ppe_solve", "pressure_gradient", "update")
+
+
+class SimulationError(RuntimeError):
+    """The run cannot go on (NaN, runaway velocity, Courant limit, unconverged PPE with on_cg_failure='stop')."""
+
+
+@dataclass
+class StepInfo:
+    dt: float
+    cg: SolveStats
+    max_speed: float
+    courant: float
+    excluded_new: int
+
+
+@dataclass
+class PhaseTimer:
+    """Wall time per phase (device synchronised at each phase boundary)."""
+    totals: dict = field(default_factory=lambda: {p: 0.0 for p in PHASES})
+    enabled: bool = True
+
+    def __post_init__(self):
+        self._t = 0.0
+
+    def start(self):
+        if self.enabled:
+            ti.sync()
+            self._t = time.perf_counter()
+
+    def lap(self, phase: str):
+        if self.enabled:
+            ti.sync()
+            now = time.perf_counter()
+            self.totals[phase] += now - self._t
+            self._t = now
+
+
+@ti.data_oriented
+class MPSSolver:
+    def __init__(self, case: Case, particles=None, arch_is_gpu: bool = False):
+        self.case = case
+        self.particles = particles if particles is not None else build_particles(case)
+        self.dim = case.dim
+        self.real = ti.f64 if case.precision == "f64" else ti.f32
+        l0 = case.l0
+        self.re_pnd = case.re_pnd * l0
+        self.re_lap = case.re_lap * l0
+        self.lat_pnd = lattice_constants(self.dim, l0, self.re_pnd)
+        self.lat_lap = lattice_constants(self.dim, l0, self.re_lap)
+        self.n0 = self.lat_pnd.n0
+        self.f0 = self.lat_pnd.f0
+        self.state = ParticleState(self.particles, self.real)
+        self.N = self.state.N
+        self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
+                                  max(self.re_pnd, self.re_lap), self.real)
+        self.ops = Operators(self.state, self.re_pnd, self.re_lap, self.n0, self.lat_lap.n0, self.lat_lap.lambda0,
+                             case.clamp_negative_pressure, case.gradient)
+        slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
+        check = case.cg_check_every or (8 if arch_is_gpu else 1)
+        self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
+                                  case.compressibility, slots, case.cg_tol, case.cg_max_iter, check)
+        g = [0.0] * self.dim
+        g[-1] = -case.gravity
+        self.g_vec = ti.Vector(g, dt=self.real)
+        self.nu = case.viscosity
+        self.inv_rho = 1.0 / case.density
+        # explicit-viscosity limit: forward Euler on eq. (6) is stable for dt <= lambda / (2 D nu); keep half of it
+        self.dt_visc = self.lat_lap.lambda0 / (4 * self.dim * self.nu) if self.nu > 0 else math.inf
+        self.dt_max = min(case.dt_max, self.dt_visc)
+        self.max_speed_ref = 50.0 * case.u_ref  # runaway-velocity guard
+        self.r_coll = case.collision_distance * l0
+        self.restitution = case.restitution
+        self.t = 0.0
+        self.step_count = 0
+        self.timer = PhaseTimer()
+        self._reduce = ti.field(ti.f64, shape=())
+
+    # -- 2. explicit forces ----------------------------------------------------------------------------------------
+    @ti.kernel
+    def explicit_forces(self):
+        """a_i = nu * 2D/(n0 lambda) sum_j (u_j - u_i) W(r_ij; re_lap) + g  for fluid particles, eq. (6)."""
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                a = self.g_vec
+                if ti.static(self.nu > 0):
+                    lap = self.grid.for_each_neighbour(i, self.state.x, self.ops.lap_v_term,
+                                                       ti.Vector.zero(self.real, self.dim))
+                    a += self.nu * self.ops.c_lap * lap
+                self.state.acc[i] = a
+
+    # -- 3. temporary velocity and position ------------------------------------------------------------------------
+    @ti.kernel
+    def temporary_velocity(self, dt: ti.f64):
+        """u* = u^n + dt a,  x* = x^n + dt u*."""
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                v = self.state.v[i] + dt * self.state.acc[i]
+                self.state.v[i] = v
+                self.state.x[i] += dt * v
+
+    # -- 3b. collision (Koshizuka et al. 1998) ------------------------------------------------------------------------
+    @ti.func
+    def _collision_term(self, i, j, xij, r):
+        """Velocity change of i from an approaching neighbour closer than the collision distance: an inelastic
+        impulse along the line of centres (restitution e), the whole impulse if j is a wall or ghost (fixed)."""
+        dv = ti.Vector.zero(self.real, self.dim)
+        if r < self.r_coll and r > 1e-9 * self.r_coll:
+            nrm = xij / r
+            rel = (self.state.v[j] - self.state.v[i]).dot(nrm)
+            if rel < 0:
+                share = 0.5
+                if self.state.kind[j] != FLUID:
+                    share = 1.0
+                dv = share * (1.0 + self.restitution) * rel * nrm
+        return dv
+
+    @ti.kernel
+    def collision(self, dt: ti.f64):
+        """Jacobi-parallel collision pass on u*: each fluid particle takes its share of every pair impulse, then
+        moves by dt times its velocity change.  Disabled when numerics.collision_distance = 0."""
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                self.state.acc[i] = self.grid.for_each_neighbour(i, self.state.x, self._collision_term,
+                                                                 ti.Vector.zero(self.real, self.dim))
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                dv = self.state.acc[i]
+                self.state.v[i] += dv
+                self.state.x[i] += dt * dv
+
+    # -- 4. particle number density -----------------------------------------------------------------------------------
+    @ti.kernel
+    def pnd(self):
+        """n*_i = sum_{j != i} W(r_ij; re_pnd), eq. (9), for fluid and wall particles."""
+        for i in self.state.x:
+            if self.state.kind[i] != GHOST and self.state.active[i]:
+                self.state.n[i] = self.grid.for_each_neighbour(i, self.state.x, self.ops.pnd_term, 0.0)
+
+    # -- 5. free-surface detection ------------------------------------------------------------------------------------
+    @ti.kernel
+    def detect_surface(self, beta_low: ti.f64, beta: ti.f64, alpha_f0: ti.f64):
+        """Surface if n* < beta_low n0, or if n* < beta n0 and |F| > alpha |F|0 with F of eq. (10).
+
+        Sets the PPE unknown mask: fluid and wall particles that are not surface."""
+        for i in self.state.x:
+            s = 0
+            unknown = 0
+            if self.state.kind[i] != GHOST and self.state.active[i]:
+                ni = self.state.n[i]
+                if ni < beta_low * self.ops.n0:
+                    s = 1
+                elif ni < beta * self.ops.n0:
+                    F = self.ops.c_grad * self.grid.for_each_neighbour(i, self.state.x, self.ops.asym_term,
+                                                                       ti.Vector.zero(self.real, self.dim))
+                    if F.norm() > alpha_f0:
+                        s = 1
+                unknown = 1 - s
+            self.state.surface[i] = s
+            self.ppe.unknown[i] = unknown
+
+    # -- 7. pressure gradient -------------------------------------------------------------------------------------------
+    @ti.kernel
+    def pressure_gradient(self):
+        """acc_i = -1/rho * D/n0 sum_j (p_j + p_i) x_ij / r_ij^2 W(r_ij; re_pnd), eq. (4), for fluid particles
+        (or the p^_i form of Koshizuka et al. 1998, ``numerics.gradient = "pmin"``, the default)."""
+        if ti.static(self.ops.gradient == "pmin"):
+            for i in self.state.x:
+                if self.state.kind[i] == FLUID and self.state.active[i]:
+                    self.state.pmin[i] = self.grid.min_over_neighbours(i, self.state.x, self.ops.p_term,
+                                                                       self.ops._p(i))
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                gp = self.grid.for_each_neighbour(i, self.state.x, self.ops.grad_p_term,
+                                                  ti.Vector.zero(self.real, self.dim))
+                self.state.acc[i] = -self.inv_rho * self.ops.c_grad * gp
+
+    # -- 8. update ----------------------------------------------------------------------------------------------------
+    @ti.kernel
+    def update(self, dt: ti.f64):
+        """u^{n+1} = u* + dt acc,  x^{n+1} = x* + dt^2 acc."""
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                a = self.state.acc[i]
+                self.state.v[i] += dt * a
+                self.state.x[i] += dt * dt * a
+
+    # -- reductions ----------------------------------------------------------------------------------------------------
+    @ti.kernel
+    def _max_speed(self) -> ti.f64:
+        """max |u| over active fluid particles; a non-finite velocity counts as 1e300."""
+        self._reduce[None] = 0.0
+        for i in self.state.v:
+            if self.state.kind[i] == FLUID and self.state.active[i]:
+                s = ti.cast(self.state.v[i].norm(), ti.f64)
+                if not (s < 1e300):
+                    s = 1e300
+                ti.atomic_max(self._reduce[None], s)
+        return self._reduce[None]
+
+    def max_speed(self) -> float:
+        v = float(self._max_speed())
+        return v if v < 1e300 else math.nan
+
+    # -- the step -------------------------------------------------------------------------------------------------------
+    def choose_dt(self, vmax: float) -> float:
+        dt = self.dt_max
+        if self.case.adaptive_dt and vmax > 0:
+            dt = min(dt, self.case.courant * self.case.l0 / vmax)
+        return dt
+
+    def step(self, dt: float) -> StepInfo:
+        """Advance by ``dt`` through the paper's eight steps; raises SimulationError on NaN or a blown limit."""
+        c, tm = self.case, self.timer
+        tm.start()
+        excluded = self.grid.build(self.state.x, self.state.active)                      # 1
+        tm.lap("neighbour_search")
+        self.explicit_forces()                                                            # 2
+        tm.lap("explicit_forces")
+        self.temporary_velocity(dt)                                                       # 3
+        excluded += self.grid.build(self.state.x, self.state.active)
+        if self.r_coll > 0:
+            self.collision(dt)
+        tm.lap("temporary_velocity")
+        self.pnd()                                                                        # 4
+        tm.lap("pnd")
+        self.detect_surface(c.beta_low, c.beta_surface, c.alpha_surface * self.f0)        # 5
+        tm.lap("surface_detection")
+        stats = self.ppe.solve(dt)                                                        # 6
+        tm.lap("ppe_solve")
+        self.pressure_gradient()                                                          # 7
+        tm.lap("pressure_gradient")
+        self.update(dt)                                                                   # 8
+        vmax = self.max_speed()
+        tm.lap("update")
+        self.t += dt
+        self.step_count += 1
+        courant = vmax * dt / c.l0
+        if not math.isfinite(vmax) or not math.isfinite(stats.residual):
+            raise SimulationError(f"non-finite velocity or pressure at step {self.step_count} (t = {self.t:.6g} s); "
+                                  "reduce numerics.dt or check the case")
+        if vmax > self.max_speed_ref:
+            raise SimulationError(f"runaway velocity {vmax:.3g} m/s (> 50 sqrt(2 g H) = {self.max_speed_ref:.3g}) at "
+                                  f"step {self.step_count}; reduce numerics.dt")
+        if courant > c.max_courant:
+            raise SimulationError(f"Courant number {courant:.3g} exceeds numerics.max_courant = {c.max_courant} at "
+                                  f"step {self.step_count} (dt = {dt:.3g} s, max|u| = {vmax:.3g} m/s); reduce numerics.dt "
+                                  "or set numerics.adaptive_dt = true")
+        if not stats.converged and c.on_cg_failure == "stop":
+            raise SimulationError(f"PPE did not converge at step {self.step_count}: residual {stats.residual:.3g} after "
+                                  f"{stats.iterations} iterations (numerics.cg_tol = {c.cg_tol}, cg_max_iter = "
+                                  f"{c.cg_max_iter})")
+        return StepInfo(dt=dt, cg=stats, max_speed=vmax, courant=courant, excluded_new=excluded)
+
+    # -- helpers for probes, tests and output -------------------------------------------------------------------------
+    def counts(self) -> dict:
+        k = self.particles.kind
+        return {"fluid": int(np.sum(k == FLUID)), "wall": int(np.sum(k == WALL)), "ghost": int(np.sum(k == GHOST)),
+                "total": int(len(k))}
+
+    @property
+    def excluded(self) -> int:
+        return int(self.grid.n_excluded[None])

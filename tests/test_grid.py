@@ -1,0 +1,84 @@
+"""The cell-list neighbour search equals brute force, including particles at the domain edges and outside it."""
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_mps.grid import NeighbourGrid
+
+K = 256
+
+
+@ti.data_oriented
+class Collector:
+    def __init__(self, grid, x, active, re):
+        self.grid, self.x, self.active, self.re = grid, x, active, re
+        self.nb = ti.field(ti.i32, shape=(x.shape[0], K))
+        self.cnt = ti.field(ti.i32, shape=x.shape[0])
+
+    @ti.func
+    def task(self, i, j, xij, r):
+        if r < self.re:
+            k = self.cnt[i]
+            if k < K:
+                self.nb[i, k] = j
+            self.cnt[i] = k + 1
+        return 0
+
+    @ti.kernel
+    def run(self):
+        for i in self.x:
+            self.cnt[i] = 0
+            if self.active[i]:
+                self.grid.for_each_neighbour(i, self.x, self.task, 0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_neighbours_equal_brute_force(ti64, dim):
+    rng = np.random.default_rng(1)
+    lo, hi, re = np.zeros(dim), np.ones(dim), 0.13
+    n = 600 if dim == 2 else 1500
+    pts = rng.uniform(-0.05, 1.1, size=(n, dim))          # some outside the domain
+    pts[:20] = rng.integers(0, 2, size=(20, dim)) * 1.0      # exactly on corners (hi corner is outside)
+    pts[20:40, 0] = 1.0 - 1e-9                               # on the upper face, inside
+    pts[40] = np.nan                                         # non-finite -> excluded
+    x = ti.Vector.field(dim, ti.f64, shape=n)
+    x.from_numpy(pts)
+    active = ti.field(ti.i32, shape=n)
+    active.fill(1)
+    grid = NeighbourGrid(dim, n, lo, hi, re, ti.f64)
+    grid.build(x, active)
+    # the grid covers whole cells: [lo, lo + shape * h), which contains [lo, hi]
+    top = lo + np.array(grid.shape) * grid.h
+    assert np.all(top >= hi)
+    inside = np.all((pts >= lo) & (pts < top), axis=1)
+    inside &= np.all(np.isfinite(pts), axis=1)
+    # outside particles are flagged and counted, never bucketed
+    assert np.array_equal(active.to_numpy() == 1, inside)
+    assert grid.n_excluded[None] == int((~inside).sum())
+    c = Collector(grid, x, active, re)
+    c.run()
+    cnt, nb = c.cnt.to_numpy(), c.nb.to_numpy()
+    idx = np.where(inside)[0]
+    P = pts[idx]
+    d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=-1)
+    for a, i in enumerate(idx):
+        expect = set(idx[(d[a] < re) & (idx != i)])
+        assert cnt[i] <= K
+        assert set(nb[i, :cnt[i]]) == expect
+    assert np.all(cnt[~inside] == 0)
+
+
+def test_rebuild_after_leaving(ti64):
+    n, dim = 50, 2
+    x = ti.Vector.field(dim, ti.f64, shape=n)
+    pts = np.random.default_rng(0).uniform(0.1, 0.9, size=(n, dim))
+    x.from_numpy(pts)
+    active = ti.field(ti.i32, shape=n)
+    active.fill(1)
+    grid = NeighbourGrid(dim, n, np.zeros(2), np.ones(2), 0.2, ti.f64)
+    assert grid.build(x, active) == 0
+    pts[:5, 1] = 5.0  # five particles fly out of the top
+    x.from_numpy(pts)
+    assert grid.build(x, active) == 5
+    assert grid.build(x, active) == 0  # counted once
+    assert grid.n_excluded[None] == 5

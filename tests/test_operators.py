@@ -1,0 +1,153 @@
+"""MPS models on the ideal lattice: exact gradient of a linear field, divergence of a linear velocity field and
+Laplacian of a quadratic field at interior particles; PPE operator symmetric, CG equal to a dense solve."""
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_mps.config import resolve
+from taichi_mps.geometry import FLUID
+from taichi_mps.solver import MPSSolver
+
+
+def block_case(dim, l0=0.1, gradient="pmin", **num):
+    raw = {"geometry": {"tank": [1.2, 1.2, 1.2], "fluid": [{"min": [0, 0, 0], "max": [1.2, 1.2, 1.0]}]},
+           "numerics": {"l0": l0, "precision": "f64", "gradient": gradient, **num}}
+    return resolve(raw, dim)
+
+
+@ti.data_oriented
+class Probe:
+    def __init__(self, s):
+        self.s = s
+        n = s.N
+        self.vec = ti.Vector.field(s.dim, ti.f64, shape=n)
+        self.sca = ti.field(ti.f64, shape=n)
+
+    @ti.kernel
+    def gradient(self):
+        for i in self.s.state.x:
+            self.s.state.pmin[i] = self.s.grid.min_over_neighbours(i, self.s.state.x, self.s.ops.p_term,
+                                                                   self.s.ops._p(i))
+        for i in self.s.state.x:
+            self.vec[i] = self.s.ops.c_grad * self.s.grid.for_each_neighbour(
+                i, self.s.state.x, self.s.ops.grad_p_term, ti.Vector.zero(ti.f64, self.s.dim))
+
+    @ti.kernel
+    def laplacian_v(self):
+        for i in self.s.state.x:
+            self.vec[i] = self.s.ops.c_lap * self.s.grid.for_each_neighbour(
+                i, self.s.state.x, self.s.ops.lap_v_term, ti.Vector.zero(ti.f64, self.s.dim))
+
+    @ti.kernel
+    def divergence_v(self):
+        for i in self.s.state.x:
+            self.sca[i] = self.s.ops.c_grad * self.s.grid.for_each_neighbour(i, self.s.state.x, self.s.ops.div_v_term, 0.0)
+
+    @ti.kernel
+    def pnd(self):
+        for i in self.s.state.x:
+            self.sca[i] = self.s.grid.for_each_neighbour(i, self.s.state.x, self.s.ops.pnd_term, 0.0)
+
+
+def interior(s, margin):
+    x = s.particles.x
+    ok = s.particles.kind == FLUID
+    for a in range(s.dim):
+        ok &= (x[:, a] > margin) & (x[:, a] < s.case.tank[a] - margin)
+    ok &= x[:, -1] < 1.0 - margin
+    return ok
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("gradient", ["pmin", "sum"])
+def test_gradient_of_linear_field_exact(ti64, dim, gradient):
+    s = MPSSolver(block_case(dim, gradient=gradient, clamp_negative_pressure=False, re_lap=2.1))
+    s.grid.build(s.state.x, s.state.active)
+    x = s.particles.x
+    a = np.array([3.0, -2.0, 5.0][:dim])
+    s.state.p.from_numpy(100.0 + x @ a)
+    pr = Probe(s)
+    pr.gradient()
+    g = pr.vec.to_numpy()[interior(s, s.re_pnd + 1e-9)]
+    assert len(g) > 0
+    np.testing.assert_allclose(g, np.broadcast_to(a, g.shape), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_laplacian_of_quadratic_and_divergence_of_linear(ti64, dim):
+    s = MPSSolver(block_case(dim, re_lap=3.1 if dim == 2 else 2.1))
+    s.grid.build(s.state.x, s.state.active)
+    x = s.particles.x
+    v = np.zeros_like(x)
+    v[:, 0] = x[:, 0] ** 2 + 2 * x[:, -1] ** 2      # lap = 2 + 4 = 6
+    v[:, -1] = 0.5 * x[:, 0] - x[:, -1]            # div contribution -1; lap = 0
+    s.state.v.from_numpy(v)
+    pr = Probe(s)
+    pr.laplacian_v()
+    lap = pr.vec.to_numpy()[interior(s, s.re_lap + 1e-9)]
+    np.testing.assert_allclose(lap[:, 0], 6.0, rtol=1e-9)
+    np.testing.assert_allclose(lap[:, -1], 0.0, atol=1e-9)
+    # divergence of a linear field u = (x, 0, -z): D/n0 model of eq. (5) is exact = 0; of (2x, 0, 0) = 2
+    v = np.zeros_like(x)
+    v[:, 0] = 2 * x[:, 0]
+    s.state.v.from_numpy(v)
+    pr.divergence_v()
+    div = pr.sca.to_numpy()[interior(s, s.re_pnd + 1e-9)]
+    np.testing.assert_allclose(div, 2.0, rtol=1e-9)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pnd_equals_lattice_n0_inside_and_near_walls(ti64, dim):
+    """With the wall and two ghost layers the lattice is complete: n = n0 also next to the walls."""
+    s = MPSSolver(block_case(dim))
+    s.grid.build(s.state.x, s.state.active)
+    pr = Probe(s)
+    pr.pnd()
+    n = pr.sca.to_numpy()
+    fluid_low = (s.particles.kind == FLUID) & (s.particles.x[:, -1] < 1.0 - s.re_pnd)
+    np.testing.assert_allclose(n[fluid_low], s.n0, rtol=1e-9)
+
+
+def ppe_system(s, dt):
+    """Run steps 1-5 and assemble the PPE; return dense A, b, unknown mask."""
+    s.grid.build(s.state.x, s.state.active)
+    s.explicit_forces()
+    s.temporary_velocity(dt)
+    s.grid.build(s.state.x, s.state.active)
+    s.pnd()
+    c = s.case
+    s.detect_surface(c.beta_low, c.beta_surface, c.alpha_surface * s.f0)
+    s.ppe.assemble(dt)
+    unk = s.ppe.unknown.to_numpy().astype(bool)
+    idx = np.where(unk)[0]
+    pos = -np.ones(s.N, int)
+    pos[idx] = np.arange(len(idx))
+    A = np.zeros((len(idx), len(idx)))
+    cnt, col, val, diag = (s.ppe.cnt.to_numpy(), s.ppe.col.to_numpy(), s.ppe.val.to_numpy(), s.ppe.diag.to_numpy())
+    for r, i in enumerate(idx):
+        A[r, r] = diag[i]
+        for k in range(cnt[i]):
+            A[r, pos[col[k, i]]] += val[k, i]
+    return A, s.ppe.b.to_numpy()[idx], idx
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_ppe_symmetric_positive_definite_and_cg_matches_dense(ti64, dim):
+    raw = {"geometry": {"tank": [0.5, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.5, 0.3, 0.3]}]},
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-12, "re_lap": 2.1}}
+    s = MPSSolver(resolve(raw, dim))
+    dt = 1e-3
+    A, b, idx = ppe_system(s, dt)
+    assert len(idx) > 10
+    np.testing.assert_allclose(A, A.T, atol=1e-12)                # <Ax, y> = <x, Ay>
+    assert np.linalg.eigvalsh(A).min() > 0                         # surface unknowns eliminated -> definite
+    rng = np.random.default_rng(3)
+    xv, yv = rng.normal(size=len(idx)), rng.normal(size=len(idx))
+    assert xv @ (A @ yv) == pytest.approx((A @ xv) @ yv, rel=1e-12)
+    s.state.p.fill(0.0)
+    stats = s.ppe.cg()
+    assert stats.converged and stats.iterations > 0
+    p = s.state.p.to_numpy()[idx]
+    np.testing.assert_allclose(p, np.linalg.solve(A, b), rtol=1e-8, atol=1e-8 * np.abs(p).max())
+    # the first PPE of still water already gives a pressure increasing with depth
+    assert p.max() > 0
