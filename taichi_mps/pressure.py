@@ -90,7 +90,7 @@ class PressureSolver:
         return out
 
     @ti.kernel
-    def assemble(self, dt: ti.f64):
+    def assemble(self, dt: float):
         """Source term b (eq. 8) and matrix rows of A for every unknown; zero everywhere else."""
         self.overflow[None] = 0
         self.n_unknown[None] = 0

@@ -122,7 +122,7 @@ class MPSSolver:
 
     # -- 3. temporary velocity and position ------------------------------------------------------------------------
     @ti.kernel
-    def temporary_velocity(self, dt: ti.f64):
+    def temporary_velocity(self, dt: float):
         """u* = u^n + dt a,  x* = x^n + dt u*."""
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
@@ -147,7 +147,7 @@ class MPSSolver:
         return dv
 
     @ti.kernel
-    def collision(self, dt: ti.f64):
+    def collision(self, dt: float):
         """Jacobi-parallel collision pass on u*: each fluid particle takes its share of every pair impulse, then
         moves by dt times its velocity change.  Disabled when numerics.collision_distance = 0."""
         for i in self.state.x:
@@ -170,7 +170,7 @@ class MPSSolver:
 
     # -- 5. free-surface detection ------------------------------------------------------------------------------------
     @ti.kernel
-    def detect_surface(self, beta_low: ti.f64, beta: ti.f64, alpha_f0: ti.f64):
+    def detect_surface(self, beta_low: float, beta: float, alpha_f0: float):
         """Surface if n* < beta_low n0, or if n* < beta n0 and |F| > alpha |F|0 with F of eq. (10).
 
         Sets the PPE unknown mask: fluid and wall particles that are not surface."""
@@ -208,7 +208,7 @@ class MPSSolver:
 
     # -- 8. update ----------------------------------------------------------------------------------------------------
     @ti.kernel
-    def update(self, dt: ti.f64):
+    def update(self, dt: float):
         """u^{n+1} = u* + dt acc,  x^{n+1} = x* + dt^2 acc."""
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:

@@ -1,0 +1,57 @@
+"""Fast tier: every case, in both forms, builds and runs a few steps stably; the CLI writes its outputs."""
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_mps.config import list_cases, load_case
+from taichi_mps.simulation import run_case
+
+
+@pytest.mark.parametrize("name", sorted(list_cases()))
+@pytest.mark.parametrize("dim", [2, 3])
+def test_case_runs_a_few_steps(ti32, name, dim):
+    over = ["numerics.l0=0.05"] if dim == 3 else []
+    over += [f"dim{dim}.{o}" for o in over]
+    case = load_case(name, dim=dim, overrides=over)
+    res = run_case(case, None, max_steps=8)
+    s = res.summary
+    assert s["status"] == "ok", s["message"]
+    assert s["steps"] == 8
+    assert s["excluded_particles"] == 0
+    assert s["cg_unconverged"] == 0
+    for k, v in res.probes.items():
+        assert np.all(np.isfinite(v)), k
+
+
+def test_cli_dambreak_writes_outputs(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "taichi_mps", "dambreak", "--arch", "cpu", "--dim", "2", "--t-end",
+                        "0.05", "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["status"] == "ok" and summ["steps"] > 5
+    assert set(summ["particles"]) == {"fluid", "wall", "ghost", "total"}
+    assert (out / "case.toml").exists()
+    with h5py.File(out / "probes.h5") as f:
+        assert set(f.keys()) == {"time", "P1", "H1", "front"}
+        t = f["time"][()]
+        assert t[0] == 0 and t[-1] == pytest.approx(0.05, abs=1e-6)
+        assert f["P1"].attrs["units"] == "Pa"
+        assert f["front"][0] == pytest.approx(1.2, abs=1e-6)   # column front at t = 0 (f32 positions)
+    assert "status: ok" in r.stdout
+    # the resolved case re-runs as a case file
+    r2 = subprocess.run([sys.executable, "-m", "taichi_mps", str(out / "case.toml"), "--arch", "cpu", "--t-end",
+                         "0.01", "--out", str(tmp_path / "again"), "--quiet"], capture_output=True, text=True,
+                        timeout=300)
+    assert r2.returncode == 0, r2.stderr
+
+
+def test_list():
+    r = subprocess.run([sys.executable, "-m", "taichi_mps", "--list"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0
+    for name in ("hydrostatic", "martin_moyce", "dambreak"):
+        assert name in r.stdout

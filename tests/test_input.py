@@ -1,0 +1,124 @@
+"""Bad input gives a one-line error naming the problem, a non-zero exit, no traceback, and leaves output untouched."""
+import subprocess
+import sys
+
+import pytest
+
+from taichi_mps.config import CaseError, load_case, resolve
+
+BASE = {"geometry": {"tank": [1.0, 0.5, 0.6], "fluid": [{"min": [0, 0, 0], "max": [0.4, 0.5, 0.3]}]},
+        "numerics": {"l0": 0.05}}
+
+
+def with_(path, value):
+    import copy
+    raw = copy.deepcopy(BASE)
+    node = raw
+    for p in path[:-1]:
+        node = node.setdefault(p, {}) if not isinstance(p, int) else node[p]
+    node[path[-1]] = value
+    return raw
+
+
+BAD = [
+    (with_(["geometry", "colour"], 1), "unknown key 'colour'"),
+    (with_(["numerics", "l0"], "fine"), "numerics.l0: expected a number"),
+    (with_(["numerics", "l0"], -0.1), "numerics.l0: must be > 0"),
+    (with_(["numerics", "l0"], 0.0), "numerics.l0: must be > 0"),
+    (with_(["geometry", "tank"], [1.0, -0.5, 0.6]), "geometry.tank: must be > 0"),
+    (with_(["geometry", "tank"], [1.0, 0.5]), "expected 3 numbers"),
+    (with_(["geometry", "fluid"], [{"min": [0, 0, 0], "max": [1.4, 0.5, 0.3]}]), "outside the tank"),
+    (with_(["geometry", "fluid"], []), "no fluid block"),
+    (with_(["geometry", "fluid"], [{"min": [0, 0, 0], "max": [0.4, 0.5, 0.3]},
+                                   {"min": [0.2, 0, 0], "max": [0.6, 0.5, 0.3]}]), "overlaps"),
+    (with_(["geometry", "fluid"], [{"min": [0.3, 0, 0], "max": [0.2, 0.5, 0.3]}]), "max must exceed min"),
+    (with_(["numerics", "re_lap"], 0.5), "effective radii"),
+    (with_(["numerics", "re_lap"], 20.0), "impossibly large"),
+    (with_(["numerics", "gamma"], 1.5), "numerics.gamma: must be between 0 and 1"),
+    (with_(["numerics", "precision"], "f16"), "numerics.precision: 'f16' is not one of"),
+    (with_(["numerics", "cg_max_iter"], 10.5), "expected an integer"),
+    (with_(["probes"], [{"name": "P", "kind": "pressure", "position": [3.0, 0.2, 0.1]}]), "outside the tank"),
+    (with_(["probes"], [{"name": "P", "kind": "laser"}]), "probes[0].kind"),
+    (with_(["probes"], [{"name": "P", "kind": "front"}, {"name": "P", "kind": "front"}]), "used twice"),
+    (with_(["dim3"], {"numerics": {"bogus": 1}}), "unknown key 'bogus'"),
+    (with_(["geometry", "lid"], "yes"), "expected true or false"),
+    (with_(["numerics", "l0"], 0.4), "below 2 l0"),
+]
+
+
+@pytest.mark.parametrize("raw,needle", BAD)
+def test_bad_case_values(raw, needle):
+    with pytest.raises(CaseError) as e:
+        resolve(raw, 3)
+    msg = str(e.value)
+    assert needle in msg
+    assert "\n" not in msg
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "taichi_mps", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+CLI_BAD = [
+    (["nosuchcase"], "unknown case 'nosuchcase'"),
+    (["hydrostatic", "--set", "numerics.gamma"], "expected section.key=value"),
+    (["hydrostatic", "--set", "numerics.gamma=2"], "numerics.gamma: must be between 0 and 1"),
+    (["hydrostatic", "--set", "nosection.x=1"], "unknown section"),
+    (["hydrostatic", "--arch", "tpu"], "invalid choice"),
+    (["hydrostatic", "--precision", "f16"], "invalid choice"),
+    (["hydrostatic", "--l0", "-1"], "--l0: must be > 0"),
+    (["hydrostatic", "--dim", "4"], "invalid choice"),
+    (["hydrostatic", "--l0", "1e-6"], "coarsen l0"),
+]
+
+
+@pytest.mark.parametrize("args,needle", CLI_BAD)
+def test_bad_cli(args, needle):
+    r = run_cli(*args, "--arch", "cpu") if "--arch" not in args else run_cli(*args)
+    assert r.returncode == 2, r.stderr
+    err_lines = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+    assert len(err_lines) == 1 and needle in err_lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_cuda_without_gpu_is_one_line_error():
+    from conftest import has_cuda
+    if has_cuda():
+        pytest.skip("a CUDA GPU is present")
+    r = run_cli("hydrostatic", "--arch", "cuda", "--t-end", "0.001")
+    assert r.returncode == 2
+    assert any(l.startswith("error: --arch cuda: no usable CUDA GPU") for l in r.stderr.splitlines())
+    assert "Traceback" not in r.stderr
+
+
+def test_existing_output_untouched(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    r = run_cli("hydrostatic", "--arch", "cpu", "--t-end", "0.001", "--out", str(out))
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    # a bad case never creates the folder
+    new = tmp_path / "new"
+    r = run_cli("hydrostatic", "--arch", "cpu", "--set", "numerics.l0=-1", "--out", str(new))
+    assert r.returncode == 2 and not new.exists()
+
+
+def test_unwritable_output(tmp_path):
+    import os
+    if os.geteuid() == 0:
+        target = "/proc/taichi_mps_run"  # not writable even for root
+    else:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        target = str(ro / "run")
+    r = run_cli("hydrostatic", "--arch", "cpu", "--t-end", "0.001", "--out", target)
+    assert r.returncode == 2 and "cannot write there" in r.stderr, r.stderr
+
+
+def test_dim_form_switch():
+    c2, c3 = load_case("dambreak", dim=2), load_case("dambreak", dim=3)
+    assert c2.dim == 2 and len(c2.tank) == 2 and c3.dim == 3 and len(c3.tank) == 3
+    assert c3.re_lap == 2.1
