@@ -103,6 +103,18 @@ def test_martin_moyce_front(ti32):
 
 
 @pytest.mark.slow
+def test_martin_moyce_matches_original_mps(ti32):
+    """Koshizuka & Oka's (1996) own MPS front (numerical reference): measured 1.1 % mean deviation."""
+    from physics_util import DATA
+    res = martin_moyce_run()
+    d = np.loadtxt(DATA / "martin_moyce_1952_surge_front" / "pysph_koshizuka_oka1996_MPS_numerical.dat")
+    T = res.probes["time"] * np.sqrt(2 * G / 0.2)
+    m = (d[:, 0] >= 0.5) & (d[:, 0] <= 2.5)
+    Z = np.interp(d[m, 0], T, res.probes["front"] / 0.2)
+    assert np.mean(np.abs(Z - d[m, 1]) / d[m, 1]) < 0.03
+
+
+@pytest.mark.slow
 @pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 13.2 % measured", strict=False)
 def test_martin_moyce_front_goal(ti32):
     res = martin_moyce_run()
