@@ -42,7 +42,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "tank": ("vec3", None, _POS),          # inner size of the tank [length x, width y, height z] in m
         "lid": ("bool", False, None),          # closed top (wall + ghost layers on top) or open
         "headroom": ("float", 1.0, _NONNEG),   # open top: domain extends this far above the walls (m); beyond -> excluded
-        "ghost_layers": ("int", 2, _NONNEG),   # layers of ghost (dummy) particles behind the wall layer (paper: 2)
+        "ghost_layers": ("int", -1, None),     # ghost (dummy) layers behind the wall layer; -1 = auto: enough for a
+                                               # full PND at the wall, ceil(re_pnd) - 1 (the paper's 2 for re = 2.1)
         "fluid": ("list", None, None),         # [[geometry.fluid]] blocks: min, max
         "obstacles": ("list", [], None),       # [[geometry.obstacles]] solid boxes: min, max
     },
@@ -57,8 +58,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "courant": ("float", 0.1, _POS),          # target Courant number u dt / l0 (with u_ref = sqrt(2 g H))
         "adaptive_dt": ("bool", True, None),      # shrink dt so that max|u| dt / l0 <= courant
         "max_courant": ("float", 0.5, _POS),      # hard stop above this Courant number
-        "re_pnd": ("float", 2.1, _POS),           # effective radius / l0 for PND, gradient, divergence, surface
-        "re_lap": ("float", 4.0, _POS),           # effective radius / l0 for the Laplacian (viscosity, PPE)
+        "re_pnd": ("float", 0.0, _NONNEG),        # effective radius / l0 for PND, gradient, divergence, surface
+        "re_lap": ("float", 0.0, _NONNEG),        # effective radius / l0 for the Laplacian (viscosity, PPE)
+        # 0 = auto: 3.1 in 2-D (calmer free surface, see docs/method.md), 2.1 in 3-D (32 neighbours instead of 122)
         "gamma": ("float", 0.01, _UNIT),          # mixed source weight, eq. (8)
         "beta_surface": ("float", 0.97, _UNIT),   # n* < beta n0 is a surface candidate
         "beta_low": ("float", 0.80, _UNIT),       # n* < beta_low n0 is always surface
@@ -90,6 +92,8 @@ PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
     "front": {"name": ("str", None, None), "kind": ("str", None, None),
               "axis": (("x", "y"), "x", None), "min_neighbours": ("int", 3, _NONNEG)},
 }
+
+AUTO_RE = {2: 3.1, 3: 2.1}  # default effective radii / l0 by dimension
 
 TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
             "reference": ("str", "", None)}
@@ -320,6 +324,13 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         for j, b in enumerate(fluid):
             if _overlap(ob, b):
                 raise CaseError(f"geometry.obstacles[{i}]: overlaps geometry.fluid[{j}]")
+    auto_re = AUTO_RE[dim]
+    nu["re_pnd"] = nu["re_pnd"] or auto_re
+    nu["re_lap"] = nu["re_lap"] or auto_re
+    if g["ghost_layers"] == -1:
+        g["ghost_layers"] = max(1, math.ceil(nu["re_pnd"] - 1e-9) - 1)
+    elif g["ghost_layers"] < 0:
+        raise CaseError(f"geometry.ghost_layers: must be >= 0 (or -1 = auto), got {g['ghost_layers']}")
     if not nu["re_lap"] > 1.0 or not nu["re_pnd"] > 1.0:
         raise CaseError("numerics.re_pnd/re_lap: effective radii are in units of l0 and must exceed 1 "
                         f"(got re_pnd={nu['re_pnd']}, re_lap={nu['re_lap']}); typical 2.1 and 4.0")

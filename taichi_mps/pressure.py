@@ -154,7 +154,7 @@ class PressureSolver:
 
     @ti.kernel
     def _cg_update(self):
-        a = 0.0
+        a = ti.cast(0.0, ti.f64)
         if self.pq[None] != 0.0:
             a = self.rz[None] / self.pq[None]
         self.alpha[None] = a
@@ -173,7 +173,7 @@ class PressureSolver:
 
     @ti.kernel
     def _cg_direction(self):
-        bt = 0.0
+        bt = ti.cast(0.0, ti.f64)
         if self.rz[None] != 0.0:
             bt = self.rz_new[None] / self.rz[None]
         self.beta[None] = bt

@@ -44,13 +44,13 @@ class ProbeSet:
         for i in self.s.x:
             k = self.s.kind[i]
             if self.s.active[i] and (k == FLUID or k == WALL):
-                d2 = 0.0
+                d2 = ti.cast(0.0, ti.f64)
                 for a in ti.static(range(self.dim)):
                     d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
                 if d2 < radius * radius:
                     self._sum[None] += ti.cast(self.s.p[i], ti.f64)
                     self._cnt[None] += 1
-        out = 0.0
+        out = ti.cast(0.0, ti.f64)
         if self._cnt[None] > 0:
             out = self._sum[None] / self._cnt[None]
         return out
@@ -61,7 +61,7 @@ class ProbeSet:
         c = ti.Vector([c0, c1])
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
-                d2 = 0.0
+                d2 = ti.cast(0.0, ti.f64)
                 for a in ti.static(range(self.dim - 1)):
                     d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
                 if d2 < radius * radius:

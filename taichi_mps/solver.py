@@ -235,9 +235,15 @@ class MPSSolver:
 
     # -- the step -------------------------------------------------------------------------------------------------------
     def choose_dt(self, vmax: float) -> float:
+        """dt = min(dt_max, C l0 / max|u|, sqrt(C l0 / g)) when adaptive: the last bound keeps the velocity gravity adds
+        in one step within the Courant target even from rest."""
         dt = self.dt_max
-        if self.case.adaptive_dt and vmax > 0:
-            dt = min(dt, self.case.courant * self.case.l0 / vmax)
+        if self.case.adaptive_dt:
+            c, l0 = self.case.courant, self.case.l0
+            if vmax > 0:
+                dt = min(dt, c * l0 / vmax)
+            if self.case.gravity > 0:
+                dt = min(dt, math.sqrt(c * l0 / self.case.gravity))
         return dt
 
     def step(self, dt: float) -> StepInfo:

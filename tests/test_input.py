@@ -121,4 +121,4 @@ def test_unwritable_output(tmp_path):
 def test_dim_form_switch():
     c2, c3 = load_case("dambreak", dim=2), load_case("dambreak", dim=3)
     assert c2.dim == 2 and len(c2.tank) == 2 and c3.dim == 3 and len(c3.tank) == 3
-    assert c3.re_lap == 2.1
+    assert c3.re_lap == 2.1 and c2.re_lap == 3.1  # auto radii by dimension

@@ -134,7 +134,7 @@ def ppe_system(s, dt):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_ppe_symmetric_positive_definite_and_cg_matches_dense(ti64, dim):
     raw = {"geometry": {"tank": [0.5, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.5, 0.3, 0.3]}]},
-           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-12, "re_lap": 2.1}}
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-12, "re_lap": 2.1, "re_pnd": 2.1}}
     s = MPSSolver(resolve(raw, dim))
     dt = 1e-3
     A, b, idx = ppe_system(s, dt)

@@ -1,0 +1,58 @@
+"""Guards: particles that leave the domain are excluded and counted, under ti.init(debug=True) (bounds-checked);
+a time step far above the Courant limit stops at once with a message naming the Courant number."""
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_mps.config import resolve
+from taichi_mps.geometry import FLUID
+from taichi_mps.simulation import run_case
+from taichi_mps.solver import MPSSolver, SimulationError
+
+RAW = {"geometry": {"tank": [0.4, 0.2, 0.3], "headroom": 0.1, "fluid": [{"min": [0, 0, 0], "max": [0.2, 0.2, 0.15]}]},
+       "numerics": {"l0": 0.02}}
+
+
+@pytest.fixture
+def ti_debug():
+    ti.init(arch=ti.cpu, debug=True, default_fp=ti.f32, log_level=ti.ERROR, enable_fallback=False)
+    yield
+    ti.reset()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_escaping_particles_excluded_under_debug(ti_debug, dim):
+    s = MPSSolver(resolve(RAW, dim))
+    kind = s.particles.kind
+    v = np.zeros((s.N, dim), np.float32)
+    idx = np.where(kind == FLUID)[0]
+    top = idx[np.argsort(s.particles.x[idx, -1])[-5:]]
+    v[top, -1] = 15.0           # five particles shot out of the open top
+    v[idx[:3], 0] = -15.0       # three thrown at the upstream wall
+    s.state.v.from_numpy(v)
+    vmax = 15.0
+    for _ in range(400):
+        info = s.step(s.choose_dt(vmax))
+        vmax = info.max_speed
+        if s.excluded >= 5:
+            break
+    assert s.excluded >= 5
+    act = s.state.active.to_numpy()
+    x = s.state.x.to_numpy()
+    assert np.all(np.isfinite(x[act == 1]))
+    assert np.all(s.state.p.to_numpy()[act == 0] == 0)
+
+
+def test_courant_limit_stops_cleanly(ti32):
+    raw = {**RAW, "numerics": {"l0": 0.02, "dt": 0.05, "adaptive_dt": False}}
+    res = run_case(resolve(raw, 2), None)
+    assert res.status == "failed"
+    assert "Courant number" in res.summary["message"]
+    assert res.summary["steps"] < 10
+
+
+def test_adaptive_dt_keeps_big_dt_stable(ti32):
+    raw = {**RAW, "numerics": {"l0": 0.02, "dt": 0.05, "adaptive_dt": True, "t_end": 0.1}}
+    res = run_case(resolve(raw, 2), None)
+    assert res.status == "ok", res.summary["message"]
+    assert res.summary["max_courant"] <= 0.5
