@@ -88,7 +88,7 @@ def test_martin_moyce_front(ti32):
     res = martin_moyce_run()
     assert res.status == "ok" and res.summary["excluded_particles"] == 0
     err, T, Zref, Z = front_error(res.probes["time"], res.probes["front"])
-    # measured 13.2 % at l0 = a/40 (see README): the simulated front leads the experiment, as the original MPS of
+    # measured 12.2 % at l0 = a/40 (see README): the simulated front leads the experiment, as the original MPS of
     # Koshizuka & Oka (1996) did; the issue's 10 % goal is checked separately below and is not yet met.
     assert err < 0.15, err
     # the front accelerates and moves monotonically
@@ -108,7 +108,7 @@ def test_martin_moyce_matches_original_mps(ti32):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 13.2 % measured", strict=False)
+@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 12.2 % measured", strict=False)
 def test_martin_moyce_front_goal(ti32):
     res = martin_moyce_run()
     err, *_ = front_error(res.probes["time"], res.probes["front"])
