@@ -81,7 +81,7 @@ class MPSSolver:
         self.lat_lap = lattice_constants(self.dim, l0, self.re_lap)
         self.n0 = self.lat_pnd.n0
         self.f0 = self.lat_pnd.f0
-        self.state = ParticleState(self.particles, self.real)
+        self.state = ParticleState(self.particles, self.real, min_pressure=case.gradient == "pmin")
         self.N = self.state.N
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
                                   max(self.re_pnd, self.re_lap), self.real)

@@ -28,7 +28,7 @@ class ParticleState:
     ``active[i] == 0`` marks a particle that left the domain: it is excluded from every sum and counted.
     """
 
-    def __init__(self, particles: ParticleSet, real=ti.f32):
+    def __init__(self, particles: ParticleSet, real=ti.f32, min_pressure: bool = True):
         self.dim = particles.x.shape[1]
         self.N = len(particles.x)
         self.real = real
@@ -37,7 +37,8 @@ class ParticleState:
         self.v = ti.Vector.field(dim, real, shape=N)        # velocity (u^n, then u*)
         self.acc = ti.Vector.field(dim, real, shape=N)      # explicit acceleration nu lap(u) + g (step 2)
         self.p = ti.field(real, shape=N)                    # pressure
-        self.pmin = ti.field(real, shape=N)
+        # minimum neighbour pressure p^_i, allocated only for the p^-form gradient (numerics.gradient = "pmin")
+        self.pmin = ti.field(real, shape=N) if min_pressure else None
         self.n = ti.field(real, shape=N)                    # particle number density n* (eq. 9)
         self.kind = ti.field(ti.i32, shape=N)               # FLUID / WALL / GHOST
         self.surface = ti.field(ti.i32, shape=N)            # 1 = free-surface particle (Dirichlet p = 0)
