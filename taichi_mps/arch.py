@@ -15,6 +15,8 @@ def init_taichi(arch: str = "cpu", precision: str = "f32", debug: bool = False, 
     """
     fp = ti.f64 if precision == "f64" else ti.f32
     kw = dict(default_fp=fp, debug=debug, log_level=ti.WARN if quiet else ti.INFO)
+    if arch == "auto" and not _has_cuda_driver():
+        arch = "cpu"  # no NVIDIA driver: skip the CUDA probe (and Taichi's warning about libcuda)
     if arch in ("cuda", "auto"):
         try:
             ti.init(arch=ti.cuda, enable_fallback=False, **kw)
@@ -29,3 +31,17 @@ def init_taichi(arch: str = "cpu", precision: str = "f32", debug: bool = False, 
         kw["cpu_max_num_threads"] = int(cpu_threads)
     ti.init(arch=ti.cpu, **kw)
     return "cpu"
+
+
+def _has_cuda_driver() -> bool:
+    import ctypes.util
+    return ctypes.util.find_library("cuda") is not None or _can_load("libcuda.so.1")
+
+
+def _can_load(name: str) -> bool:
+    import ctypes
+    try:
+        ctypes.CDLL(name)
+        return True
+    except OSError:
+        return False
