@@ -7,7 +7,8 @@
 * ``wave_gauge`` free-surface height at (x[, y]): the top of the highest fluid particle (centre + l0/2) within a
   horizontal distance ``radius`` l0 of the gauge; 0 when the column is dry.
 * ``front``      the water front along x (or y): the furthest leading edge (centre + l0/2) among fluid particles that
-  have at least ``min_neighbours`` fluid neighbours within re_pnd, so that a few detached droplets do not count.
+  have at least ``min_neighbours`` fluid neighbours within re_pnd, so that a few detached droplets do not count;
+  capped at the tank's length.
 
 All positions are measured from the tank's inner faces (x = 0 is the inner face of the upstream wall).
 """
@@ -97,5 +98,6 @@ class ProbeSet:
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
                 x = self._front(p.axis, p.min_neighbours)
-                out.append(x + 0.5 * self.l0 if x > -1e29 else 0.0)
+                # a particle pressed against the far wall cannot put the front past the wall's inner face
+                out.append(min(x + 0.5 * self.l0, self.solver.case.tank[p.axis]) if x > -1e29 else 0.0)
         return np.array(out, dtype=np.float64)
