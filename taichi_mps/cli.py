@@ -156,7 +156,7 @@ def _run(case, run_dir, arch, quiet=False) -> int:
     print(f"CG iterations: mean {s['cg_iterations_mean']:.1f}, max {s['cg_iterations_max']}, "
           f"unconverged {s['cg_unconverged']}; max Courant {s['max_courant']:.3f}")
     print(f"status: {s['status']}" + (f" ({s['message']})" if s["message"] else ""))
-    print(f"outputs: {run_dir}/case.toml, summary.json, probes.h5")
+    print(f"outputs: {run_dir}/case.toml, summary.json, probes.h5, steps.h5")
     return 0 if s["status"] == "ok" else 1
 
 

@@ -16,6 +16,8 @@ from .probes import ProbeSet
 from .solver import PHASES, MPSSolver, SimulationError
 
 UNITS = {"pressure": "Pa", "wave_gauge": "m", "front": "m"}
+STEP_FIELDS = ["dt", "cg_iterations", "cg_residual", "cg_converged", "max_speed", "courant"]
+STEP_UNITS = {"dt": "s", "cg_residual": "relative", "max_speed": "m/s"}
 
 
 @dataclass
@@ -36,12 +38,14 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
     wall0 = time.perf_counter()
     solver = MPSSolver(case, arch_is_gpu=(arch == "cuda"))
     probes = ProbeSet(solver, case.probes)
-    writer = None
+    writer = steps_writer = None
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
         write_case(run_dir, case.raw)
         units = {p.name: UNITS[p.kind] for p in case.probes}
         writer = ProbeWriter(run_dir / "probes.h5", probes.names, units)
+        # every step: the PPE solve's iterations and relative residual, dt, max speed, Courant number
+        steps_writer = ProbeWriter(run_dir / "steps.h5", STEP_FIELDS, STEP_UNITS, flush_every=500)
     series = {n: [] for n in ["time"] + probes.names}
 
     def record():
@@ -82,6 +86,9 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
             cg_res.append(info.cg.residual)
             dts.append(dt)
             cg_failed += 0 if info.cg.converged else 1
+            if steps_writer:
+                steps_writer.append(solver.t, [dt, info.cg.iterations, info.cg.residual, float(info.cg.converged),
+                                               info.max_speed, info.courant])
             if solver.t >= next_sample - eps:
                 record()
                 while next_sample <= solver.t + eps:
@@ -93,8 +100,9 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted by the user"
     finally:
-        if writer:
-            writer.close()
+        for w in (writer, steps_writer):
+            if w:
+                w.close()
     wall = time.perf_counter() - wall0
     loop = time.perf_counter() - loop0
     counts = solver.counts()

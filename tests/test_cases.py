@@ -42,6 +42,9 @@ def test_cli_dambreak_writes_outputs(tmp_path):
         assert t[0] == 0 and t[-1] == pytest.approx(0.05, abs=1e-6)
         assert f["P1"].attrs["units"] == "Pa"
         assert f["front"][0] == pytest.approx(1.2, abs=1e-6)   # column front at t = 0 (f32 positions)
+    with h5py.File(out / "steps.h5") as f:
+        assert len(f["cg_iterations"]) == summ["steps"]
+        assert np.all(f["cg_residual"][()] <= summ["cg_tol"]) and np.all(f["cg_converged"][()] == 1)
     assert "status: ok" in r.stdout
     # the resolved case re-runs as a case file
     r2 = subprocess.run([sys.executable, "-m", "taichi_mps", str(out / "case.toml"), "--arch", "cpu", "--t-end",
