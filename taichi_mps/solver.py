@@ -2,11 +2,12 @@
 
     1. neighbour search        grid.build at x^n                                   (grid.py)
     2. explicit forces         a_i = nu <lap u>_i + g                               eq. (6)
-    3. temporary velocity      u* = u^n + dt a,  x* = x^n + dt u*    (then the grid is rebuilt at x*)
+    3. temporary velocity      u* = u^n + dt a,  x* = x^n + dt u*    (then the grid is rebuilt at x*, and the
+                               collision model of Koshizuka et al. 1998 separates approaching close pairs)
     4. particle number density n*_i = sum_j W(r*_ij)                                eq. (9)
     5. free-surface detection  n* < beta_low n0, or n* < beta n0 and |F| > alpha |F|0   eq. (10)-(12)
     6. pressure Poisson eq.    mixed source, wall particles solved, ghosts interpolated  eq. (8)   (pressure.py)
-    7. pressure gradient       g_i = -1/rho <grad p>_i                              eq. (4)
+    7. pressure gradient       g_i = -1/rho <grad p>_i                              eq. (4) or its p^ form
     8. final update            u^{n+1} = u* + dt g,  x^{n+1} = x* + dt^2 g
 
 Only fluid particles move; wall and ghost particles are fixed.  The solver owns Taichi fields and kernels only: it
