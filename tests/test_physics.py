@@ -155,3 +155,20 @@ def test_dambreak_3d_default_impact(ti32):
     assert np.all(np.abs(P1[t < arrive - 0.05]) < 1.0)     # dry wall before
     after = (t > arrive) & (t < arrive + 0.3)
     assert P1[after].max() > 0.5 * RHO * G * 0.6           # impact: well above zero, order rho g H
+
+
+@pytest.mark.slow
+def test_dambreak_2d_default_impact(ti32):
+    """The 2-D form (Buchner 2002 geometry) runs its default to the end; P1 rises after the front reaches the wall.
+    Measured: first rise at t* = 2.81 (experiment about 2.5), mean p* 0.31-0.50 over t* 3.5-5.5 (README)."""
+    case = load_case("dambreak", dim=2)
+    res = run_case(case, None)
+    s = res.summary
+    assert s["status"] == "ok" and s["excluded_particles"] == 0
+    ts = res.probes["time"] * np.sqrt(G / 0.6)
+    ps = res.probes["P1"] / (RHO * G * 0.6)
+    arrive = ts[np.argmax(res.probes["front"] >= case.tank[0] - case.l0)]
+    assert 2.0 < arrive < 3.2
+    assert np.all(np.abs(ps[ts < arrive - 0.2]) < 0.01)
+    late = (ts > 3.5) & (ts < 5.5)
+    assert 0.1 < ps[late].mean() < 1.0
