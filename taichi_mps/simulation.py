@@ -73,7 +73,11 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
         while solver.t < t_end - eps:
             if max_steps is not None and solver.step_count >= max_steps:
                 break
-            dt = min(solver.choose_dt(vmax), t_end - solver.t)
+            dt = solver.choose_dt(vmax)
+            # land on t_end without a sliver step: the PPE source scales as 1/dt and 1/dt^2 (eq. 8), so a tiny
+            # last step would distort the final pressure; split what is left into equal steps instead
+            left = t_end - solver.t
+            dt = left / max(1, math.ceil(left / dt - 1e-9))
             if dt < 1e-12:
                 raise SimulationError(f"time step collapsed to {dt:.3g} s at t = {solver.t:.6g} s")
             ts = time.perf_counter()
