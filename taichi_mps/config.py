@@ -68,6 +68,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "compressibility": ("float", 1.0e-9, _NONNEG),  # quasi-compressibility (1/Pa) added to the PPE diagonal
         "clamp_negative_pressure": ("bool", True, None),
         "gradient": (("pmin", "sum"), "pmin", None),      # pressure-gradient model (sum = paper eq. 4)
+        "surface_pressure": (("zero", "extrapolated"), "extrapolated", None),  # Dirichlet value on surface particles
         "collision_distance": ("float", 0.8, _NONNEG),  # / l0; approaching pairs closer than this collide (0 = off)
         "restitution": ("float", 0.2, _UNIT),            # coefficient of restitution of the collision model  # use max(p, 0) in the gradient (suppresses tensile clumping)
         "cg_tol": ("float", 1.0e-6, _POS),        # relative residual |r| / |b|
@@ -149,6 +150,7 @@ class Case:
     compressibility: float
     clamp_negative_pressure: bool
     gradient: str
+    surface_pressure: str
     collision_distance: float
     restitution: float
     cg_tol: float

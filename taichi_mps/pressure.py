@@ -74,11 +74,12 @@ class PressureSolver:
     # ---------------------------------------------------------------------------------------------------------
     @ti.func
     def _lap_row_term(self, i, j, xij, r):
-        """Assembly task: diagonal weight of j (unknown or surface, never ghost); store off-diagonal if unknown."""
+        """Assembly task: diagonal weight of j (unknown or surface, never ghost); store the off-diagonal if j is an
+        unknown, else return W_ij p_j, the known Dirichlet value moved to the right-hand side."""
         w = weight(r, self.ops.re_lap)
-        out = 0.0
+        out = ti.Vector([0.0, 0.0], dt=self.s.real)
         if w > 0 and self.s.kind[j] != GHOST:
-            out = w
+            out[0] = w
             if self.unknown[j]:
                 k = self.cnt[i]
                 if k < self.K:
@@ -87,11 +88,14 @@ class PressureSolver:
                     self.cnt[i] = k + 1
                 else:
                     ti.atomic_add(self.overflow[None], 1)
+            else:
+                out[1] = w * self.s.p[j]
         return out
 
     @ti.kernel
     def assemble(self, dt: float):
-        """Source term b (eq. 8) and matrix rows of A for every unknown; zero everywhere else."""
+        """Source term b (eq. 8) and matrix rows of A for every unknown; zero everywhere else.  The Dirichlet values
+        of surface particles (0, or the extrapolated surface pressure) must already be in ``state.p``."""
         self.overflow[None] = 0
         self.n_unknown[None] = 0
         for i in self.b:
@@ -104,13 +108,12 @@ class PressureSolver:
                 div = self.ops.c_grad * self.grid.for_each_neighbour(i, self.s.x, self.ops.div_v_term, 0.0)
                 dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
                 rhs = (1.0 - self.gamma) * self.rho / dt * div - self.gamma * self.rho / (dt * dt) * dn
-                self.b[i] = -rhs / self.ops.c_lap
-                diag = self.grid.for_each_neighbour(i, self.s.x, self._lap_row_term, 0.0)
-                diag += self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
+                row = self.grid.for_each_neighbour(i, self.s.x, self._lap_row_term,
+                                                   ti.Vector([0.0, 0.0], dt=self.s.real))
+                self.b[i] = -rhs / self.ops.c_lap + row[1]
+                diag = row[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
                 self.diag[i] = diag
                 self.inv_diag[i] = 1.0 / diag if diag > 0 else 0.0
-            elif self.s.kind[i] != GHOST:
-                self.s.p[i] = 0.0  # Dirichlet value of surface (and excluded) particles
 
     @ti.func
     def _apply(self, i, vec: ti.template()):

@@ -82,7 +82,9 @@ class MPSSolver:
         self.lat_lap = lattice_constants(self.dim, l0, self.re_lap)
         self.n0 = self.lat_pnd.n0
         self.f0 = self.lat_pnd.f0
-        self.state = ParticleState(self.particles, self.real, min_pressure=case.gradient == "pmin")
+        self.extrapolate_surface = case.surface_pressure == "extrapolated"
+        self.state = ParticleState(self.particles, self.real, min_pressure=case.gradient == "pmin",
+                                   surface_acceleration=self.extrapolate_surface)
         self.N = self.state.N
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
                                   max(self.re_pnd, self.re_lap), self.real)
@@ -178,18 +180,28 @@ class MPSSolver:
         for i in self.state.x:
             s = 0
             unknown = 0
+            ps = 0.0
             if self.state.kind[i] != GHOST and self.state.active[i]:
                 ni = self.state.n[i]
-                if ni < beta_low * self.ops.n0:
-                    s = 1
-                elif ni < beta * self.ops.n0:
+                F = ti.Vector.zero(self.real, self.dim)
+                if ni < beta * self.ops.n0:
                     F = self.ops.c_grad * self.grid.for_each_neighbour(i, self.state.x, self.ops.asym_term,
                                                                        ti.Vector.zero(self.real, self.dim))
-                    if F.norm() > alpha_f0:
-                        s = 1
+                if ni < beta_low * self.ops.n0:
+                    s = 1
+                elif ni < beta * self.ops.n0 and F.norm() > alpha_f0:
+                    s = 1
                 unknown = 1 - s
+                if ti.static(self.extrapolate_surface):
+                    # Dirichlet value half a spacing inside the free surface: p_s = rho (l0/2) a_p . n, with n = F/|F|
+                    # the outward normal and a_p = -grad p / rho of the last step (rho g l0/2 at rest, 0 in free fall)
+                    fn = F.norm()
+                    if s == 1 and self.state.kind[i] == FLUID and fn > 0:
+                        ps = ti.max(0.0, self.case.density * 0.5 * self.case.l0 * self.state.ap[i].dot(F / fn))
             self.state.surface[i] = s
             self.ppe.unknown[i] = unknown
+            if unknown == 0 and self.state.kind[i] != GHOST:
+                self.state.p[i] = ps  # Dirichlet value of surface (and excluded) particles
 
     # -- 7. pressure gradient -------------------------------------------------------------------------------------------
     @ti.kernel
@@ -205,7 +217,10 @@ class MPSSolver:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 gp = self.grid.for_each_neighbour(i, self.state.x, self.ops.grad_p_term,
                                                   ti.Vector.zero(self.real, self.dim))
-                self.state.acc[i] = -self.inv_rho * self.ops.c_grad * gp
+                a = -self.inv_rho * self.ops.c_grad * gp
+                self.state.acc[i] = a
+                if ti.static(self.extrapolate_surface):
+                    self.state.ap[i] = a
 
     # -- 8. update ----------------------------------------------------------------------------------------------------
     @ti.kernel

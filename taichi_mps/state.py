@@ -28,7 +28,8 @@ class ParticleState:
     ``active[i] == 0`` marks a particle that left the domain: it is excluded from every sum and counted.
     """
 
-    def __init__(self, particles: ParticleSet, real=ti.f32, min_pressure: bool = True):
+    def __init__(self, particles: ParticleSet, real=ti.f32, min_pressure: bool = True,
+                 surface_acceleration: bool = False):
         self.dim = particles.x.shape[1]
         self.N = len(particles.x)
         self.real = real
@@ -39,6 +40,8 @@ class ParticleState:
         self.p = ti.field(real, shape=N)                    # pressure
         # minimum neighbour pressure p^_i, allocated only for the p^-form gradient (numerics.gradient = "pmin")
         self.pmin = ti.field(real, shape=N) if min_pressure else None
+        # pressure acceleration of the last step, for the extrapolated surface pressure (numerics.surface_pressure)
+        self.ap = ti.Vector.field(dim, real, shape=N) if surface_acceleration else None
         self.n = ti.field(real, shape=N)                    # particle number density n* (eq. 9)
         self.kind = ti.field(ti.i32, shape=N)               # FLUID / WALL / GHOST
         self.surface = ti.field(ti.i32, shape=N)            # 1 = free-surface particle (Dirichlet p = 0)

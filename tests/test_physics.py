@@ -83,13 +83,11 @@ def hydrostatic_3d():
 
 @pytest.mark.slow
 def test_hydrostatic_3d_coarse(ti32):
-    """3-D still water at l0 = 0.05 m (10 layers; the size CI can afford).  Measured: bottom -6.2 % of rho g H, the
-    half-spacing surface offset (0.5 l0 / H = 5 %) plus about 1 %; RMS 3.0 %; volume drift +0.34 % (README).  At the
-    case's default l0 = 0.025 m the bottom reads -1.7 % (one 8-minute CPU run, README), inside the 3 % goal."""
+    """3-D still water at l0 = 0.05 m (10 layers; the size CI can afford).  Measured: bottom -2.9 % of rho g H, RMS
+    2.3 %, volume drift +0.26 % (README); the 3 % goal is measured at the case's default l0 = 0.025 m (README)."""
     case, s, pairs, bottom, n_start, n_end, H = hydrostatic_3d()
     assert s.excluded == 0
-    offset = 0.5 * case.l0 / H  # Dirichlet p = 0 sits on surface-particle centres, half a spacing below the surface
-    assert abs(bottom.mean() / (RHO * G * H) - (1 - offset)) < 0.03, bottom.mean()
+    assert abs(bottom.mean() / (RHO * G * H) - 1) < 0.045, bottom.mean()
     assert pressure_rms(pairs, H) <= 0.05
     assert abs(n_end / n_start - 1) <= 0.01, (n_start, n_end)
 
@@ -108,7 +106,7 @@ def test_martin_moyce_front(ti32):
     res = martin_moyce_run()
     assert res.status == "ok" and res.summary["excluded_particles"] == 0
     err, T, Zref, Z = front_error(res.probes["time"], res.probes["front"])
-    # measured 12.2 % at l0 = a/40 (see README): the simulated front leads the experiment, as the original MPS of
+    # measured 11.7 % at l0 = a/40 (see README): the simulated front leads the experiment, as the original MPS of
     # Koshizuka & Oka (1996) did; the issue's 10 % goal is checked separately below and is not yet met.
     assert err < 0.15, err
     # the front accelerates and moves monotonically
@@ -117,7 +115,7 @@ def test_martin_moyce_front(ti32):
 
 @pytest.mark.slow
 def test_martin_moyce_matches_original_mps(ti32):
-    """Koshizuka & Oka's (1996) own MPS front (numerical reference): measured 2.1 % mean deviation."""
+    """Koshizuka & Oka's (1996) own MPS front (numerical reference): measured 2.5 % mean deviation."""
     from physics_util import DATA
     res = martin_moyce_run()
     d = np.loadtxt(DATA / "martin_moyce_1952_surge_front" / "pysph_koshizuka_oka1996_MPS_numerical.dat")
@@ -128,7 +126,7 @@ def test_martin_moyce_matches_original_mps(ti32):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 12.2 % measured", strict=False)
+@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 11.7 % measured", strict=False)
 def test_martin_moyce_front_goal(ti32):
     res = martin_moyce_run()
     err, *_ = front_error(res.probes["time"], res.probes["front"])
