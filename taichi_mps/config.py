@@ -164,6 +164,18 @@ class Case:
     probes: tuple[Probe, ...]
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
+    def resolved_raw(self) -> dict:
+        """The case as a TOML-ready dictionary with every key filled in (auto values resolved), for ``case.toml``.
+
+        Geometry boxes and probe positions keep the user's 3-D form; re-loading it gives this same case."""
+        out = copy.deepcopy(self.raw)
+        for sec in ("physics", "numerics", "output"):
+            out[sec] = {k: getattr(self, "probe_interval" if k == "probe_interval" else k) for k in SCHEMA[sec]}
+        g = out.setdefault("geometry", {})
+        g.update(lid=self.lid, headroom=self.headroom, ghost_layers=self.ghost_layers)
+        out["dim"] = self.dim
+        return out
+
     @property
     def u_ref(self) -> float:
         """Velocity scale sqrt(2 g H) of the tallest fluid block (free fall from its top)."""

@@ -41,7 +41,7 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
     writer = steps_writer = None
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_case(run_dir, case.raw)
+        write_case(run_dir, case.resolved_raw())
         units = {p.name: UNITS[p.kind] for p in case.probes}
         writer = ProbeWriter(run_dir / "probes.h5", probes.names, units)
         # every step: the PPE solve's iterations and relative residual, dt, max speed, Courant number

@@ -46,7 +46,15 @@ def test_cli_dambreak_writes_outputs(tmp_path):
         assert len(f["cg_iterations"]) == summ["steps"]
         assert np.all(f["cg_residual"][()] <= summ["cg_tol"]) and np.all(f["cg_converged"][()] == 1)
     assert "status: ok" in r.stdout
-    # the resolved case re-runs as a case file
+    # the resolved case holds every key and re-loads to the same case
+    from taichi_mps.config import load_case as _load
+    c1 = _load("dambreak", dim=2, overrides=["numerics.t_end=0.05"])
+    c2 = _load(str(out / "case.toml"))
+    assert c2.to_dict() == {**c1.to_dict(), "name": c2.name}
+    text = (out / "case.toml").read_text()
+    for key in ("re_pnd = 3.1", "ghost_layers = 3", "surface_pressure", "cg_tol"):
+        assert key in text
+    # and re-runs as a case file
     r2 = subprocess.run([sys.executable, "-m", "taichi_mps", str(out / "case.toml"), "--arch", "cpu", "--t-end",
                          "0.01", "--out", str(tmp_path / "again"), "--quiet"], capture_output=True, text=True,
                         timeout=300)
