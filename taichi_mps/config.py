@@ -84,6 +84,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
 }
 
+MOTION_SCHEMA = {
+    "sinusoid": {"type": ("str", None, None), "axis": (("x", "y", "z"), "x", None), "amplitude": ("float", None, None),
+                 "omega": ("float", None, _POS), "phase": ("float", 0.0, None), "start": ("float", 0.0, _NONNEG)},
+    "table": {"type": ("str", None, None), "times": ("list", None, None), "displacement": ("list", None, None)},
+}
+
 PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
     "pressure": {"name": ("str", None, None), "kind": ("str", None, None),
                  "position": ("vec3", None, None), "radius": ("float", 1.6, _POS),
@@ -98,7 +104,7 @@ AUTO_RE = {2: 3.1, 3: 2.1}  # default effective radii / l0 by dimension
 
 TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
             "reference": ("str", "", None)}
-SECTIONS = set(SCHEMA) | {"probes", "dim2", "dim3"}
+SECTIONS = set(SCHEMA) | {"probes", "motion", "dim2", "dim3"}
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -162,6 +168,7 @@ class Case:
     neighbour_capacity: float
     probe_interval: float
     probes: tuple[Probe, ...]
+    motion: object = None        # taichi_mps.motion.Motion, or None for a fixed tank
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
     def resolved_raw(self) -> dict:
@@ -304,7 +311,7 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     over = raw.get(f"dim{dim}", {})
     if not isinstance(over, dict):
         raise CaseError(f"dim{dim}: expected a table")
-    bad = sorted(set(over) - set(SCHEMA) - {"probes"})
+    bad = sorted(set(over) - set(SCHEMA) - {"probes", "motion"})
     if bad:
         raise CaseError(f"dim{dim}: unknown key {bad[0]!r}; valid keys: {', '.join(sorted(set(SCHEMA) | {'probes'}))}")
     merged = _deep_merge(merged, over)
@@ -392,6 +399,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
             kw["min_neighbours"] = t["min_neighbours"]
         probes.append(Probe(**kw))
 
+    motion = _motion(merged.get("motion"), dim)
+
     # Snap the tank to a whole number of spacings so that fluid, wall and ghost particles form one lattice (no hole
     # or seam in a wall); fluid blocks and wall probes follow the moved faces.  Exact when l0 divides the tank.
     snapped = tuple(max(2, round(L / l0)) * l0 for L in tank)
@@ -408,7 +417,36 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     return Case(name=top["name"], description=top["description"], reference=top["reference"], dim=dim,
                 tank=tank, lid=g["lid"], headroom=g["headroom"], ghost_layers=g["ghost_layers"], fluid=fluid,
                 obstacles=obstacles, **ph, **{k: v for k, v in nu.items()}, probe_interval=out["probe_interval"],
-                probes=tuple(probes), raw=merged)
+                probes=tuple(probes), motion=motion, raw=merged)
+
+
+def _motion(raw, dim):
+    """[motion] table -> taichi_mps.motion.Motion (None when absent)."""
+    if raw is None:
+        return None
+    from .motion import Motion
+    if not isinstance(raw, dict):
+        raise CaseError("motion: expected a table")
+    kind = raw.get("type")
+    if kind not in MOTION_SCHEMA:
+        raise CaseError(f"motion.type: {kind!r} is not one of {', '.join(map(repr, MOTION_SCHEMA))}")
+    t = _check_table("motion", raw, MOTION_SCHEMA[kind])
+    if kind == "sinusoid":
+        axis = {"x": 0, "y": 1, "z": 2}[t["axis"]]
+        if dim == 2:
+            if axis == 1:
+                raise CaseError("motion.axis: 'y' (sway) needs the 3-D form of the case (--dim 3)")
+            axis = 0 if axis == 0 else 1
+        return Motion("sinusoid", dim, axis=axis, amplitude=t["amplitude"], omega=t["omega"], phase=t["phase"],
+                      start=t["start"])
+    times = [_check_value(f"motion.times[{k}]", v, "float", None) for k, v in enumerate(t["times"])]
+    rows = [_project(_check_value(f"motion.displacement[{k}]", v, "vec3", None), dim)
+            for k, v in enumerate(t["displacement"])]
+    if len(times) < 2 or len(times) != len(rows):
+        raise CaseError("motion: times and displacement need the same length, at least 2")
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise CaseError("motion.times: must increase strictly")
+    return Motion("table", dim, times=tuple(times), table=tuple(rows))
 
 
 # ----------------------------------------------------------------------------------------------------------------

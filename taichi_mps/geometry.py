@@ -103,4 +103,7 @@ def build_particles(case: Case) -> ParticleSet:
     hi = np.array(case.tank, dtype=float) + pad
     if not case.lid:
         hi[-1] = case.tank[-1] + max(case.headroom, pad)
+    if case.motion is not None:  # the domain covers the tank wherever its prescribed motion takes it
+        e = case.motion.extent()
+        lo, hi = lo - e, hi + e
     return ParticleSet(x=x, kind=kind, domain_lo=lo, domain_hi=hi)

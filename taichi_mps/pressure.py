@@ -68,6 +68,7 @@ class PressureSolver:
         self.val = ti.field(real, shape=(self.K, N))
         self.overflow = ti.field(ti.i32, shape=())
         self.n_unknown = ti.field(ti.i32, shape=())
+        self.tank_acc = ti.Vector.field(state.dim, real, shape=())  # acceleration of a moving tank (0 if fixed)
         for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta"):
             setattr(self, name, ti.field(ti.f64, shape=()))
 
@@ -220,16 +221,17 @@ class PressureSolver:
         w = weight(r, self.ops.re_pnd)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
         if w > 0 and self.s.kind[j] != GHOST:
-            pj = 0.0  # a surface neighbour is dry: it carries its Dirichlet value, with no hydrostatic shift
+            pj = self.s.p[j]  # a surface neighbour carries its Dirichlet value, with no hydrostatic shift
             if self.unknown[j]:
-                # p_i = p_j + rho g (z_j - z_i), with x_ij = x_j - x_i
-                pj = self.s.p[j] + self.rho * self.g * xij[self.s.dim - 1]
+                # p_i = p_j + rho (g - a_tank) . (x_i - x_j), with x_ij = x_j - x_i and g = (0, .., -g)
+                pj = self.s.p[j] + self.rho * (self.g * xij[self.s.dim - 1] + self.tank_acc[None].dot(xij))
             out = ti.Vector([w * pj, w], dt=self.s.real)
         return out
 
     @ti.kernel
     def interpolate_ghosts(self):
-        """Ghost pressure: W-weighted mean of fluid/wall neighbour pressures, shifted hydrostatically, clamped >= 0."""
+        """Ghost pressure: W-weighted mean of fluid/wall neighbour pressures, shifted hydrostatically (with the tank's
+        acceleration for a moving tank), clamped >= 0."""
         for i in self.b:
             if self.s.kind[i] == GHOST and self.s.active[i]:
                 acc = self.grid.for_each_neighbour(i, self.s.x, self._ghost_term, ti.Vector([0.0, 0.0], dt=self.s.real))
@@ -238,7 +240,9 @@ class PressureSolver:
                     pg = ti.max(acc[0] / acc[1], 0.0)
                 self.s.p[i] = pg
 
-    def solve(self, dt: float) -> SolveStats:
+    def solve(self, dt: float, tank_acc=None) -> SolveStats:
+        if tank_acc is not None:
+            self.tank_acc[None] = list(tank_acc)
         self.assemble(dt)
         if self.overflow[None] > 0:
             raise NeighbourOverflow(

@@ -87,17 +87,22 @@ class ProbeSet:
         return self._max[None]
 
     def sample(self) -> np.ndarray:
-        """One value per probe, in the order of ``names``."""
+        """One value per probe, in the order of ``names``.  Probes are fixed to the tank: with a moving tank their
+        points move with it, and the front is measured from the moving upstream wall."""
         out = []
+        m = self.solver.motion
+        d = m.displacement(self.solver.t) if m is not None else np.zeros(self.dim)
         for p in self.probes:
             if p.kind == "pressure":
-                out.append(self._pressure(*self._pad(p.position), p.radius * self.l0))
+                pos = np.asarray(p.position) + d
+                out.append(self._pressure(*self._pad(pos), p.radius * self.l0))
             elif p.kind == "wave_gauge":
-                pos = list(p.position) + [0.0]
+                pos = list(np.asarray(p.position) + d[:-1]) + [0.0]
                 z = self._wave_gauge(pos[0], pos[1], p.radius * self.l0)
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
                 x = self._front(p.axis, p.min_neighbours)
                 # a particle pressed against the far wall cannot put the front past the wall's inner face
+                x -= d[p.axis]
                 out.append(min(x + 0.5 * self.l0, self.solver.case.tank[p.axis]) if x > -1e29 else 0.0)
         return np.array(out, dtype=np.float64)

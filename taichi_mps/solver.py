@@ -109,6 +109,22 @@ class MPSSolver:
         self.step_count = 0
         self.timer = PhaseTimer()
         self._reduce = ti.field(ti.f64, shape=())
+        self.motion = case.motion
+        self.x0 = None
+        if self.motion is not None:  # reference positions of the solid particles (only a moving tank has them)
+            self.x0 = ti.Vector.field(self.dim, self.real, shape=self.N)
+            self.x0.copy_from(self.state.x)
+        self.tank_acc = [0.0] * self.dim
+
+    # -- 0. prescribed tank motion ------------------------------------------------------------------------------------
+    @ti.kernel
+    def move_tank(self, d: ti.types.vector(3, float), u: ti.types.vector(3, float)):
+        """Wall and ghost particles at x0 + d with velocity u (rigid translation of the tank)."""
+        for i in self.state.x:
+            if self.state.kind[i] != FLUID:
+                for a in ti.static(range(self.dim)):
+                    self.state.x[i][a] = self.x0[i][a] + d[a]
+                    self.state.v[i][a] = u[a]
 
     # -- 2. explicit forces ----------------------------------------------------------------------------------------
     @ti.kernel
@@ -266,6 +282,12 @@ class MPSSolver:
         """Advance by ``dt`` through the paper's eight steps; raises SimulationError on NaN or a blown limit."""
         c, tm = self.case, self.timer
         tm.start()
+        if self.motion is not None:
+            t1 = self.t + dt  # walls take their end-of-step position and velocity for the whole step
+            d = list(self.motion.displacement(t1)) + [0.0] * (3 - self.dim)
+            u = list(self.motion.velocity(t1)) + [0.0] * (3 - self.dim)
+            self.move_tank(d, u)
+            self.tank_acc = list(self.motion.acceleration(t1))
         excluded = self.grid.build(self.state.x, self.state.active)                      # 1
         tm.lap("neighbour_search")
         self.explicit_forces()                                                            # 2
@@ -279,7 +301,7 @@ class MPSSolver:
         tm.lap("pnd")
         self.detect_surface(c.beta_low, c.beta_surface, c.alpha_surface * self.f0)        # 5
         tm.lap("surface_detection")
-        stats = self.ppe.solve(dt)                                                        # 6
+        stats = self.ppe.solve(dt, self.tank_acc if self.motion is not None else None)   # 6
         tm.lap("ppe_solve")
         self.pressure_gradient()                                                          # 7
         tm.lap("pressure_gradient")

@@ -163,3 +163,15 @@ def test_dambreak_2d_default_impact(ti32):
     assert np.all(np.abs(ps[ts < arrive - 0.2]) < 0.01)
     late = (ts > 3.5) & (ts < 5.5)
     assert 0.1 < ps[late].mean() < 1.0
+
+
+@pytest.mark.slow
+def test_sloshing_2d_static_probes(ti32):
+    """Before the motion starts the wall probes read rho g (0.144 - z).  Measured: P1 +3.9 % (goal 5 %); P2, one and a
+    half spacings below the disordered near-wall surface, reads +14 % and is not asserted yet (issue #3)."""
+    case = load_case("sloshing", dim=2, overrides=["motion.start=10.0", "numerics.t_end=0.8"])
+    res = run_case(case, None)
+    assert res.status == "ok"
+    t = res.probes["time"]
+    p1 = res.probes["P1"][t > 0.4].mean()
+    assert abs(p1 / (RHO * G * 0.044) - 1) < 0.05, p1
