@@ -120,7 +120,6 @@ def main(argv=None) -> int:
 
 def _check_memory(case):
     """Refuse sizes that cannot fit before allocating anything (rough count from the geometry)."""
-    import math
     vol = 1.0
     for a in range(case.dim):
         vol *= case.tank[a] + 6 * case.l0

@@ -14,7 +14,6 @@ Conventions (all in numpy, before any Taichi field exists):
 """
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np

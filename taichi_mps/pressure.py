@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .geometry import FLUID, GHOST, WALL
+from .geometry import GHOST
 from .operators import weight
 
 

@@ -16,7 +16,6 @@ import numpy as np
 import taichi as ti
 
 from .geometry import FLUID, WALL
-from .operators import weight
 
 
 @ti.data_oriented

@@ -7,13 +7,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import taichi as ti
 
 from .config import Case
 from .output import ProbeWriter, write_case, write_json_atomic
 from .pressure import NeighbourOverflow
 from .probes import ProbeSet
-from .solver import PHASES, MPSSolver, SimulationError
+from .solver import MPSSolver, SimulationError
 
 UNITS = {"pressure": "Pa", "wave_gauge": "m", "front": "m"}
 STEP_FIELDS = ["dt", "cg_iterations", "cg_residual", "cg_converged", "max_speed", "courant"]

@@ -22,7 +22,7 @@ import numpy as np
 import taichi as ti
 
 from .config import Case
-from .geometry import FLUID, GHOST, WALL, ParticleSet, build_particles
+from .geometry import FLUID, GHOST, WALL, build_particles
 from .grid import NeighbourGrid
 from .lattice import lattice_constants
 from .operators import Operators

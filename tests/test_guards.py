@@ -7,7 +7,7 @@ import taichi as ti
 from taichi_mps.config import resolve
 from taichi_mps.geometry import FLUID
 from taichi_mps.simulation import run_case
-from taichi_mps.solver import MPSSolver, SimulationError
+from taichi_mps.solver import MPSSolver
 
 RAW = {"geometry": {"tank": [0.4, 0.2, 0.3], "headroom": 0.1, "fluid": [{"min": [0, 0, 0], "max": [0.2, 0.2, 0.15]}]},
        "numerics": {"l0": 0.02}}

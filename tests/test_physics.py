@@ -2,7 +2,6 @@
 3-D dam break's wall impact.  Run with ``pytest -m slow``; the default command runs them too."""
 import numpy as np
 import pytest
-import taichi as ti
 
 from physics_util import front_error
 from taichi_mps.config import load_case
@@ -36,7 +35,7 @@ def settle(case, t_end, t_avg):
 
 def volume_pnd(s, fluid):
     """Mean PND of the fluid particles below the free-surface layers (a volume measure)."""
-    n, x, surf = s.state.n.to_numpy(), s.state.x.to_numpy(), s.state.surface.to_numpy()
+    n, surf = s.state.n.to_numpy(), s.state.surface.to_numpy()
     m = fluid & (surf == 0)
     return float(n[m].mean() / s.n0)
 
