@@ -85,6 +85,37 @@ class ProbeSet:
                     ti.atomic_max(self._max[None], ti.cast(self.s.x[i][axis], ti.f64))
         return self._max[None]
 
+    @ti.kernel
+    def _energies(self, gravity: ti.f64) -> ti.types.vector(3, ti.f64):
+        """Sum over active fluid of |u|^2 / 2 and g z (per unit mass), and the number of surface fluid particles."""
+        ke = ti.cast(0.0, ti.f64)
+        pe = ti.cast(0.0, ti.f64)
+        ns = ti.cast(0.0, ti.f64)
+        for i in self.s.x:
+            if self.s.active[i] and self.s.kind[i] == FLUID:
+                ke += 0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64)
+                pe += gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64)
+                ns += ti.cast(self.s.surface[i], ti.f64)
+        return ti.Vector([ke, pe, ns])
+
+    DIAGNOSTICS = ("kinetic_energy", "potential_energy", "fluid_volume", "surface_particles", "excluded_particles")
+    DIAGNOSTIC_UNITS = {"kinetic_energy": "J (per m in 2-D)", "potential_energy": "J (per m in 2-D)",
+                        "fluid_volume": "m^3 (m^2 in 2-D)"}
+
+    def diagnostics(self) -> np.ndarray:
+        """Global diagnostics: kinetic and potential energy of the fluid (mass rho l0^D per particle, z from the tank
+        floor), fluid volume (active fluid particles x l0^D), surface and excluded particle counts."""
+        c = self.solver.case
+        m = c.density * c.l0 ** self.dim
+        ke, pe, ns = self._energies(c.gravity)
+        if self.solver.motion is not None:  # potential energy from the moving floor
+            pe -= c.gravity * self.solver.motion.displacement(self.solver.t)[-1] * self.n_fluid_active()
+        n_act = self.n_fluid_active()
+        return np.array([m * ke, m * pe, n_act * c.l0 ** self.dim, ns, self.solver.excluded], dtype=np.float64)
+
+    def n_fluid_active(self) -> int:
+        return self.solver.counts()["fluid"] - self.solver.excluded_fluid()
+
     def sample(self) -> np.ndarray:
         """One value per probe, in the order of ``names``.  Probes are fixed to the tank: with a moving tank their
         points move with it, and the front is measured from the moving upstream wall."""

@@ -42,15 +42,17 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
         run_dir.mkdir(parents=True, exist_ok=True)
         write_case(run_dir, case.resolved_raw())
         units = {p.name: UNITS[p.kind] for p in case.probes}
-        writer = ProbeWriter(run_dir / "probes.h5", probes.names, units)
+        units.update(ProbeSet.DIAGNOSTIC_UNITS)
+        writer = ProbeWriter(run_dir / "probes.h5", probes.names + list(ProbeSet.DIAGNOSTICS), units)
         # every step: the PPE solve's iterations and relative residual, dt, max speed, Courant number
         steps_writer = ProbeWriter(run_dir / "steps.h5", STEP_FIELDS, STEP_UNITS, flush_every=500)
-    series = {n: [] for n in ["time"] + probes.names}
+    names = probes.names + list(ProbeSet.DIAGNOSTICS)
+    series = {n: [] for n in ["time"] + names}
 
     def record():
-        vals = probes.sample()
+        vals = np.concatenate([probes.sample(), probes.diagnostics()])
         series["time"].append(solver.t)
-        for n, v in zip(probes.names, vals):
+        for n, v in zip(names, vals):
             series[n].append(float(v))
         if writer:
             writer.append(solver.t, vals)

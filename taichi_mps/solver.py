@@ -336,3 +336,10 @@ class MPSSolver:
     @property
     def excluded(self) -> int:
         return int(self.grid.n_excluded[None])
+
+    def excluded_fluid(self) -> int:
+        """Excluded fluid particles (solid particles never leave in practice, but count only fluid here)."""
+        if self.excluded == 0:
+            return 0
+        act = self.state.active.to_numpy()
+        return int(np.sum((act == 0) & (self.particles.kind == FLUID)))

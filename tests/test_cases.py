@@ -37,7 +37,8 @@ def test_cli_dambreak_writes_outputs(tmp_path):
     assert set(summ["particles"]) == {"fluid", "wall", "ghost", "total"}
     assert (out / "case.toml").exists()
     with h5py.File(out / "probes.h5") as f:
-        assert set(f.keys()) == {"time", "P1", "H1", "front"}
+        assert set(f.keys()) == {"time", "P1", "H1", "front", "kinetic_energy", "potential_energy", "fluid_volume",
+                                 "surface_particles", "excluded_particles"}
         t = f["time"][()]
         assert t[0] == 0 and t[-1] == pytest.approx(0.05, abs=1e-6)
         assert f["P1"].attrs["units"] == "Pa"

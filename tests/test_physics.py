@@ -163,6 +163,11 @@ def test_dambreak_2d_default_impact(ti32):
     assert np.all(np.abs(ps[ts < arrive - 0.2]) < 0.01)
     late = (ts > 3.5) & (ts < 5.5)
     assert 0.1 < ps[late].mean() < 1.0
+    # energy: MPS is dissipative, so kinetic + potential energy must never grow beyond its initial value
+    E = res.probes["kinetic_energy"] + res.probes["potential_energy"]
+    assert E.max() <= 1.005 * E[0], (E.max() / E[0])
+    assert res.probes["kinetic_energy"].max() > 0.2 * E[0]          # the collapse really converts potential energy
+    assert np.all(res.probes["fluid_volume"] == res.probes["fluid_volume"][0])
 
 
 @pytest.mark.slow
