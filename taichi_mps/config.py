@@ -177,7 +177,7 @@ class Case:
         Geometry boxes and probe positions keep the user's 3-D form; re-loading it gives this same case."""
         out = copy.deepcopy(self.raw)
         for sec in ("physics", "numerics", "output"):
-            out[sec] = {k: getattr(self, "probe_interval" if k == "probe_interval" else k) for k in SCHEMA[sec]}
+            out[sec] = {k: getattr(self, k) for k in SCHEMA[sec]}
         g = out.setdefault("geometry", {})
         g.update(lid=self.lid, headroom=self.headroom, ghost_layers=self.ghost_layers)
         out["dim"] = self.dim

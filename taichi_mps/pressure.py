@@ -44,7 +44,7 @@ class NeighbourOverflow(RuntimeError):
 @ti.data_oriented
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
-                 slots: int, tol: float, max_iter: int, check_every: int):
+                 slots: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.rho = density
@@ -68,7 +68,8 @@ class PressureSolver:
         self.val = ti.field(real, shape=(self.K, N))
         self.overflow = ti.field(ti.i32, shape=())
         self.n_unknown = ti.field(ti.i32, shape=())
-        self.tank_acc = ti.Vector.field(state.dim, real, shape=())  # acceleration of a moving tank (0 if fixed)
+        self.moving_tank = bool(moving_tank)
+        self.tank_acc = ti.Vector.field(state.dim, real, shape=()) if moving_tank else None  # its acceleration
         for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta"):
             setattr(self, name, ti.field(ti.f64, shape=()))
 
@@ -224,7 +225,9 @@ class PressureSolver:
             pj = self.s.p[j]  # a surface neighbour carries its Dirichlet value, with no hydrostatic shift
             if self.unknown[j]:
                 # p_i = p_j + rho (g - a_tank) . (x_i - x_j), with x_ij = x_j - x_i and g = (0, .., -g)
-                pj = self.s.p[j] + self.rho * (self.g * xij[self.s.dim - 1] + self.tank_acc[None].dot(xij))
+                pj = self.s.p[j] + self.rho * self.g * xij[self.s.dim - 1]
+                if ti.static(self.moving_tank):
+                    pj += self.rho * self.tank_acc[None].dot(xij)
             out = ti.Vector([w * pj, w], dt=self.s.real)
         return out
 

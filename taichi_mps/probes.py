@@ -86,17 +86,19 @@ class ProbeSet:
         return self._max[None]
 
     @ti.kernel
-    def _energies(self, gravity: ti.f64) -> ti.types.vector(3, ti.f64):
-        """Sum over active fluid of |u|^2 / 2 and g z (per unit mass), and the number of surface fluid particles."""
+    def _energies(self, gravity: ti.f64) -> ti.types.vector(4, ti.f64):
+        """Sums over the active fluid: |u|^2 / 2 and g z (per unit mass), surface particles, particles."""
         ke = ti.cast(0.0, ti.f64)
         pe = ti.cast(0.0, ti.f64)
         ns = ti.cast(0.0, ti.f64)
+        na = ti.cast(0.0, ti.f64)
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
                 ke += 0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64)
                 pe += gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64)
                 ns += ti.cast(self.s.surface[i], ti.f64)
-        return ti.Vector([ke, pe, ns])
+                na += 1.0
+        return ti.Vector([ke, pe, ns, na])
 
     DIAGNOSTICS = ("kinetic_energy", "potential_energy", "fluid_volume", "surface_particles", "excluded_particles")
     DIAGNOSTIC_UNITS = {"kinetic_energy": "J (per m in 2-D)", "potential_energy": "J (per m in 2-D)",
@@ -107,14 +109,10 @@ class ProbeSet:
         floor), fluid volume (active fluid particles x l0^D), surface and excluded particle counts."""
         c = self.solver.case
         m = c.density * c.l0 ** self.dim
-        ke, pe, ns = self._energies(c.gravity)
+        ke, pe, ns, n_act = self._energies(c.gravity)
         if self.solver.motion is not None:  # potential energy from the moving floor
-            pe -= c.gravity * self.solver.motion.displacement(self.solver.t)[-1] * self.n_fluid_active()
-        n_act = self.n_fluid_active()
+            pe -= c.gravity * self.solver.motion.displacement(self.solver.t)[-1] * n_act
         return np.array([m * ke, m * pe, n_act * c.l0 ** self.dim, ns, self.solver.excluded], dtype=np.float64)
-
-    def n_fluid_active(self) -> int:
-        return self.solver.counts()["fluid"] - self.solver.excluded_fluid()
 
     def sample(self) -> np.ndarray:
         """One value per probe, in the order of ``names``.  Probes are fixed to the tank: with a moving tank their
@@ -132,7 +130,10 @@ class ProbeSet:
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
                 x = self._front(p.axis, p.min_neighbours)
-                # a particle pressed against the far wall cannot put the front past the wall's inner face
-                x -= d[p.axis]
-                out.append(min(x + 0.5 * self.l0, self.solver.case.tank[p.axis]) if x > -1e29 else 0.0)
+                if x > -1e29:
+                    # measured from the (moving) upstream wall; a particle pressed against the far wall cannot put
+                    # the front past the wall's inner face
+                    out.append(min(x - d[p.axis] + 0.5 * self.l0, self.solver.case.tank[p.axis]))
+                else:
+                    out.append(0.0)
         return np.array(out, dtype=np.float64)

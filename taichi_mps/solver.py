@@ -93,7 +93,8 @@ class MPSSolver:
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
-                                  case.compressibility, slots, case.cg_tol, case.cg_max_iter, check)
+                                  case.compressibility, slots, case.cg_tol, case.cg_max_iter, check,
+                                  moving_tank=case.motion is not None)
         g = [0.0] * self.dim
         g[-1] = -case.gravity
         self.g_vec = ti.Vector(g, dt=self.real)
@@ -200,7 +201,9 @@ class MPSSolver:
             if self.state.kind[i] != GHOST and self.state.active[i]:
                 ni = self.state.n[i]
                 F = ti.Vector.zero(self.real, self.dim)
-                if ni < beta * self.ops.n0:
+                # F is needed to confirm a candidate (beta_low n0 <= n* < beta n0) and, for the extrapolated surface
+                # pressure, as the normal of every surface particle
+                if ni < beta * self.ops.n0 and (ti.static(self.extrapolate_surface) or ni >= beta_low * self.ops.n0):
                     F = self.ops.c_grad * self.grid.for_each_neighbour(i, self.state.x, self.ops.asym_term,
                                                                        ti.Vector.zero(self.real, self.dim))
                 if ni < beta_low * self.ops.n0:
@@ -336,10 +339,3 @@ class MPSSolver:
     @property
     def excluded(self) -> int:
         return int(self.grid.n_excluded[None])
-
-    def excluded_fluid(self) -> int:
-        """Excluded fluid particles (solid particles never leave in practice, but count only fluid here)."""
-        if self.excluded == 0:
-            return 0
-        act = self.state.active.to_numpy()
-        return int(np.sum((act == 0) & (self.particles.kind == FLUID)))
