@@ -1,4 +1,5 @@
-"""Command line: ``python -m taichi_mps CASE [options]`` and ``python -m taichi_mps --list``.
+"""Command line: ``python -m taichi_mps CASE [options]`` and ``python -m taichi_mps --list``;
+subcommands ``bench``, ``plot``, ``render`` and ``study`` (``python -m taichi_mps bench --help``).
 
 Errors in the input (case keys, values, arch, output folder) print one line ``error: ...`` and exit with status 2;
 a run that fails numerically writes its summary with ``"status": "failed"`` and exits with status 1.
@@ -91,7 +92,18 @@ def _apply_dim_overrides(raw_sets: list[str], case_name: str, dim) -> list[str]:
     return out
 
 
+SUBCOMMANDS = ("bench", "plot", "render", "study")
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        from . import commands
+        try:
+            return getattr(commands, argv[0])(argv[1:])
+        except CaseError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     try:
         args = build_parser().parse_args(argv)
         if args.list:
