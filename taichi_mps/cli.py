@@ -36,6 +36,13 @@ def build_parser():
     p.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
     p.add_argument("--debug", action="store_true", help="Taichi debug mode (bounds-checked fields, ~3x slower)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--snapshots", type=float, metavar="DT",
+                   help="write particle snapshots every DT s of simulated time (output.snapshot_interval)")
+    p.add_argument("--render", action="store_true", help="write PNG frames (off-screen GGUI) into RUN_DIR/frames")
+    p.add_argument("--checkpoint-every", metavar="T|Nsteps",
+                   help="write RUN_DIR/checkpoint.npz every T s of simulated time or every N steps (e.g. 200steps)")
+    p.add_argument("--resume", type=Path, metavar="RUN_DIR",
+                   help="continue the run in RUN_DIR from its checkpoint (CASE is then not needed)")
     return p
 
 
@@ -51,6 +58,10 @@ def _overrides(args) -> list[str]:
         sets.append(f"numerics.t_end={args.t_end!r}")
     if args.precision:
         sets.append(f'numerics.precision="{args.precision}"')
+    if getattr(args, "snapshots", None) is not None:
+        if not args.snapshots > 0:
+            raise CaseError(f"--snapshots: must be > 0 s, got {args.snapshots}")
+        sets.append(f"output.snapshot_interval={args.snapshots!r}")
     # overrides on the top level apply to both forms: also push them into dimN tables that the case defines
     return sets
 
@@ -111,10 +122,17 @@ def main(argv=None) -> int:
                 raw = load_raw(str(path))
                 print(f"{name:14s} {raw.get('description', '')}")
             return 0
-        if not args.case:
-            raise CaseError("no case given; try python -m taichi_mps --list")
-        sets = _apply_dim_overrides(_overrides(args), args.case, args.dim)
-        case = load_case(args.case, dim=args.dim, overrides=sets)
+        every = None
+        if args.checkpoint_every is not None:
+            from .simulation import parse_every
+            every = parse_every(args.checkpoint_every)
+        if args.resume is not None:
+            case, run_dir = _resume_case(args)
+        else:
+            if not args.case:
+                raise CaseError("no case given; try python -m taichi_mps --list")
+            sets = _apply_dim_overrides(_overrides(args), args.case, args.dim)
+            case = load_case(args.case, dim=args.dim, overrides=sets)
         if args.threads is not None and args.threads < 1:
             raise CaseError(f"--threads: must be >= 1, got {args.threads}")
         from .arch import ArchError, init_taichi
@@ -123,11 +141,26 @@ def main(argv=None) -> int:
         except ArchError as e:
             raise CaseError(str(e)) from None
         _check_memory(case)
-        run_dir = _resolve_run_dir(args, case)
+        if args.resume is None:
+            run_dir = _resolve_run_dir(args, case)
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    return _run(case, run_dir, arch, quiet=args.quiet)
+    return _run(case, run_dir, arch, quiet=args.quiet, render=args.render, checkpoint_every=every,
+                resume=args.resume is not None)
+
+
+def _resume_case(args):
+    """--resume RUN_DIR: the run folder's own case.toml, and only --t-end may change."""
+    run_dir = args.resume
+    if not (run_dir / "case.toml").exists() or not (run_dir / "checkpoint.npz").exists():
+        raise CaseError(f"--resume {run_dir}: needs case.toml and checkpoint.npz there (run with --checkpoint-every)")
+    if args.case or args.set or args.l0 or args.dim or args.precision or args.snapshots or args.out:
+        raise CaseError("--resume: the case comes from RUN_DIR/case.toml; only --t-end, --arch, --threads, --render "
+                        "and --checkpoint-every may be given")
+    sets = [f"numerics.t_end={args.t_end!r}"] if args.t_end else []
+    case = load_case(str(run_dir / "case.toml"), overrides=sets)
+    return case, run_dir
 
 
 def _check_memory(case):
@@ -147,12 +180,14 @@ def _check_memory(case):
                         f"more than this machine's {avail / 2**30:.1f} GiB; coarsen l0")
 
 
-def _run(case, run_dir, arch, quiet=False) -> int:
+def _run(case, run_dir, arch, quiet=False, render=False, checkpoint_every=None, resume=False) -> int:
     from .simulation import run_case
-    print(f"taichi_mps: case {case.name} ({case.dim}-D, l0 = {case.l0:g} m, {case.precision}, {arch}) -> {run_dir}")
+    what = "resuming" if resume else "case"
+    print(f"taichi_mps: {what} {case.name} ({case.dim}-D, l0 = {case.l0:g} m, {case.precision}, {arch}) -> {run_dir}")
     progress, close = _progress(case, quiet)
     try:
-        res = run_case(case, run_dir, arch=arch, progress=progress)
+        res = run_case(case, run_dir, arch=arch, progress=progress, render=render, checkpoint_every=checkpoint_every,
+                       resume=resume)
     finally:
         close()
     s = res.summary
@@ -167,7 +202,14 @@ def _run(case, run_dir, arch, quiet=False) -> int:
     print(f"CG iterations: mean {s['cg_iterations_mean']:.1f}, max {s['cg_iterations_max']}, "
           f"unconverged {s['cg_unconverged']}; max Courant {s['max_courant']:.3f}")
     print(f"status: {s['status']}" + (f" ({s['message']})" if s["message"] else ""))
-    print(f"outputs: {run_dir}/case.toml, summary.json, probes.h5, steps.h5")
+    extra = ""
+    if s.get("snapshots"):
+        extra += f", {s['snapshots']} snapshots ({case.snapshot_format})"
+    if s.get("frames"):
+        extra += f", {s['frames']} frames in frames/ ({s.get('render_ms_per_frame', 0):.0f} ms/frame)"
+    if checkpoint_every:
+        extra += ", checkpoint.npz"
+    print(f"outputs: {run_dir}/case.toml, summary.json, probes.h5, steps.h5{extra}")
     return 0 if s["status"] == "ok" else 1
 
 

@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .config import CaseError, load_case
 
 
@@ -113,3 +115,99 @@ def bench(argv) -> int:
         png = " (no matplotlib here: bench.png skipped; run `python -m taichi_mps plot` on bench.json elsewhere)"
     print(f"outputs: {out}/bench.json, bench.md{png}")
     return 0 if all("error" not in r for r in results) else 1
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+def plot(argv) -> int:
+    p = _Parser(prog="python -m taichi_mps plot",
+                description="PNG plots of a run folder (probes, reference data, diagnostics) and its accuracy metrics "
+                            "(printed and saved as metrics.json); a bench folder gets its bar chart.")
+    p.add_argument("run_dir", type=Path, nargs="+")
+    args = p.parse_args(argv)
+    status = 0
+    for run_dir in args.run_dir:
+        if (run_dir / "bench.json").exists():
+            from .bench import bar_chart
+            res = json.loads((run_dir / "bench.json").read_text())["results"]
+            bar_chart(res, run_dir / "bench.png")
+            print(f"{run_dir}: bench.png")
+            continue
+        for need in ("case.toml", "probes.h5"):
+            if not (run_dir / need).exists():
+                raise CaseError(f"{run_dir}: no {need} here; give a run folder written by python -m taichi_mps CASE")
+        from .analysis import metrics_for_run, save_metrics
+        from .plotting import format_metrics, plot_run
+        try:
+            metrics = metrics_for_run(run_dir)
+        except OSError as e:
+            raise CaseError(f"{run_dir}: cannot read the run ({e})") from None
+        mpath = save_metrics(run_dir, metrics)
+        pngs = plot_run(run_dir, metrics)
+        print(f"{run_dir}: metrics")
+        print(format_metrics(metrics))
+        print("wrote " + ", ".join(str(x) for x in [mpath] + pngs))
+    return status
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+def render(argv) -> int:
+    p = _Parser(prog="python -m taichi_mps render",
+                description="Render PNG frames from a run's saved snapshots (no re-run), optionally a GIF/MP4.")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--out", type=Path, help="frame folder (default RUN_DIR/frames)")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="render.KEY=VALUE",
+                   help="change a [render] key, e.g. --set render.field=speed")
+    p.add_argument("--arch", default="cpu", choices=["cpu", "cuda", "auto"])
+    p.add_argument("--movie", choices=["gif", "mp4"], help="also assemble the frames (needs imageio)")
+    p.add_argument("--every", type=int, default=1, help="render every k-th snapshot")
+    args = p.parse_args(argv)
+    from .output import list_snapshots, read_snapshot
+    if not (args.run_dir / "case.toml").exists():
+        raise CaseError(f"{args.run_dir}: no case.toml; give a run folder")
+    for s in args.set:
+        if not s.startswith("render."):
+            raise CaseError(f"--set {s!r}: only render.* keys can change here")
+    case = load_case(str(args.run_dir / "case.toml"), overrides=args.set)
+    frames = list_snapshots(args.run_dir)
+    if not frames:
+        raise CaseError(f"{args.run_dir}: no snapshots; run the case with --snapshots DT (or output.snapshot_interval)")
+    if args.every < 1:
+        raise CaseError(f"--every: must be >= 1, got {args.every}")
+    out = _new_dir(args.out or args.run_dir / "frames", args.run_dir / "frames", args.overwrite)
+    from .arch import ArchError, init_taichi
+    try:
+        init_taichi(args.arch)
+    except ArchError as e:
+        raise CaseError(str(e)) from None
+    from .render import FLUID, FrameRenderer, RenderUnavailable
+    first = read_snapshot(frames[0][1])
+    try:
+        r = FrameRenderer(case, len(first["x"]))
+    except RenderUnavailable as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    paths = []
+    for k, (t, path) in enumerate(frames[::args.every]):
+        d = read_snapshot(path)
+        kind = d.get("kind", np.full(len(d["x"]), FLUID))
+        png = out / f"{k:06d}.png"
+        r.frame(png, t, d["x"], kind, p=d.get("p"), v=d.get("v"), active=d.get("active"))
+        paths.append(png)
+    ms = 1e3 * np.mean(r.frame_times[1:] or r.frame_times)
+    print(f"{len(paths)} frames in {out} ({ms:.0f} ms per frame, {len(first['x']):,} particles, "
+          f"{r.res[0]}x{r.res[1]})")
+    if args.movie:
+        try:
+            import imageio.v2 as imageio
+        except ImportError:
+            print("movie skipped: pip install imageio (and imageio-ffmpeg for mp4)")
+            return 0
+        mv = out / f"movie.{args.movie}"
+        imgs = [imageio.imread(p) for p in paths]
+        if args.movie == "gif":
+            imageio.mimsave(mv, imgs, duration=0.1)
+        else:
+            imageio.mimsave(mv, imgs, fps=10)
+        print(f"movie: {mv}")
+    return 0

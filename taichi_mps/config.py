@@ -37,6 +37,8 @@ _POS = "positive"
 _NONNEG = "nonnegative"
 _UNIT = "unit"  # in [0, 1]
 
+SNAPSHOT_FIELDS = ("v", "p", "n", "kind", "surface", "active")
+
 SCHEMA: dict[str, dict[str, tuple]] = {
     "geometry": {
         "tank": ("vec3", None, _POS),          # inner size of the tank [length x, width y, height z] in m
@@ -81,6 +83,22 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "output": {
         "probe_interval": ("float", 0.005, _POS),  # s of simulated time between probe samples
+        "snapshot_interval": ("float", 0.0, _NONNEG),  # s between particle snapshots; 0 = none (--snapshots sets it)
+        "snapshot_fields": (("strlist", SNAPSHOT_FIELDS), ["v", "p", "n", "kind", "surface"], None),
+        "snapshot_kinds": (("strlist", ("fluid", "wall", "ghost")), ["fluid"], None),  # particle kinds written
+        "snapshot_format": (("xdmf", "vtu"), "xdmf", None),  # HDF5 + XDMF index, or VTU files + a .pvd series
+        "snapshot_precision": (("f32", "f64"), "f32", None),
+    },
+    "render": {                                     # off-screen GGUI frames (only with --render or `render`)
+        "interval": ("float", 0.0, _NONNEG),         # s between frames; 0 = the snapshot interval, else t_end / 50
+        "field": (("pressure", "speed", "kind"), "pressure", None),  # colour of the fluid particles
+        "resolution": ("int2", [960, 540], _POS),
+        "walls": (("faint", "hidden", "all"), "faint", None),  # faint: walls on the camera side clipped, rest grey
+        "camera_position": ("vec3?", [], None),      # [] = auto from the tank (3/4 view in 3-D, front view in 2-D)
+        "camera_lookat": ("vec3?", [], None),
+        "fov": ("float", 40.0, _POS),
+        "radius_scale": ("float", 0.5, _POS),        # drawn radius / l0
+        "max_value": ("float", 0.0, _NONNEG),        # top of the colour scale (Pa or m/s); 0 = auto (rho g H, u_ref)
     },
 }
 
@@ -167,8 +185,14 @@ class Case:
     t_end: float
     neighbour_capacity: float
     probe_interval: float
+    snapshot_interval: float
+    snapshot_fields: tuple
+    snapshot_kinds: tuple
+    snapshot_format: str
+    snapshot_precision: str
     probes: tuple[Probe, ...]
     motion: object = None        # taichi_mps.motion.Motion, or None for a fixed tank
+    render: dict = field(default_factory=dict, compare=False)  # the [render] table (used only when rendering)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
     def resolved_raw(self) -> dict:
@@ -177,7 +201,8 @@ class Case:
         Geometry boxes and probe positions keep the user's 3-D form; re-loading it gives this same case."""
         out = copy.deepcopy(self.raw)
         for sec in ("physics", "numerics", "output"):
-            out[sec] = {k: getattr(self, k) for k in SCHEMA[sec]}
+            out[sec] = {k: (list(v) if isinstance(v, tuple) else v) for k in SCHEMA[sec] for v in [getattr(self, k)]}
+        out["render"] = dict(self.render)
         g = out.setdefault("geometry", {})
         g.update(lid=self.lid, headroom=self.headroom, ghost_layers=self.ghost_layers)
         out["dim"] = self.dim
@@ -215,6 +240,12 @@ def _check_value(where: str, value: Any, typ, constraint):
     def fail(msg):
         raise CaseError(f"{where}: {msg}")
 
+    if isinstance(typ, tuple) and typ[0] == "strlist":
+        if not isinstance(value, list) or any(v not in typ[1] for v in value):
+            fail(f"expected a list of names from {', '.join(map(repr, typ[1]))}, got {value!r}")
+        if len(set(value)) != len(value):
+            fail(f"names repeat in {value!r}")
+        return list(value)
     if isinstance(typ, tuple):
         if value not in typ:
             fail(f"{value!r} is not one of {', '.join(map(repr, typ))}")
@@ -241,11 +272,20 @@ def _check_value(where: str, value: Any, typ, constraint):
         value = tuple(float(c) for c in value)
         if not all(math.isfinite(c) for c in value):
             fail(f"must be finite, got {value!r}")
+    elif typ == "int2":
+        if (not isinstance(value, list) or len(value) != 2
+                or any(isinstance(c, bool) or not isinstance(c, int) for c in value)):
+            fail(f"expected 2 integers [width, height], got {value!r}")
+        value = list(value)
+    elif typ == "vec3?":
+        if value == []:
+            return []
+        return list(_check_value(where, value, "vec3", None))
     elif typ == "list":
         if not isinstance(value, list):
             fail(f"expected a list of tables, got {type(value).__name__}")
     if constraint == _POS:
-        vals = value if isinstance(value, tuple) else (value,)
+        vals = value if isinstance(value, (tuple, list)) else (value,)
         if any(v <= 0 for v in vals):
             fail(f"must be > 0, got {value!r}")
     elif constraint == _NONNEG:
@@ -416,8 +456,9 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
 
     return Case(name=top["name"], description=top["description"], reference=top["reference"], dim=dim,
                 tank=tank, lid=g["lid"], headroom=g["headroom"], ghost_layers=g["ghost_layers"], fluid=fluid,
-                obstacles=obstacles, **ph, **{k: v for k, v in nu.items()}, probe_interval=out["probe_interval"],
-                probes=tuple(probes), motion=motion, raw=merged)
+                obstacles=obstacles, **ph, **{k: v for k, v in nu.items()},
+                **{k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items()},
+                probes=tuple(probes), motion=motion, render=sec["render"], raw=merged)
 
 
 def _motion(raw, dim):

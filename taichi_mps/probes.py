@@ -1,9 +1,10 @@
 """In-run measurements (recorded in ``probes.h5``), computed on the device by brute-force reductions.
 
-* ``pressure``   mean pressure of the fluid *and wall* particles within ``radius`` l0 of the sensor point.  A sensor on
-  a wall face thus averages the wall layer (half a spacing behind the face) and the first fluid layer (half a spacing
-  in front of it), and reads the wall pressure even when it sits beside the wall particles.  Ghosts are left out
-  (their pressure is interpolated).  No particle in range -> 0.
+* ``pressure``   mean pressure of the fluid, wall *and ghost* particles within ``radius`` l0 of the sensor point.  A
+  sensor on a wall face thus averages the fluid layers in front of the face and the wall and ghost layers behind it,
+  mirror images of each other, so it reads the pressure at the face: exactly, for a linear (hydrostatic) field
+  (tests/test_probes.py), and never a constant zero.  Wall pressures come from the PPE, ghost pressures from the
+  hydrostatically shifted interpolation.  No particle in range -> 0.
 * ``wave_gauge`` free-surface height at (x[, y]): the top of the highest fluid particle (centre + l0/2) within a
   horizontal distance ``radius`` l0 of the gauge; 0 when the column is dry.
 * ``front``      the water front along x (or y): the furthest leading edge (centre + l0/2) among fluid particles that
@@ -15,7 +16,7 @@ All positions are measured from the tank's inner faces (x = 0 is the inner face 
 import numpy as np
 import taichi as ti
 
-from .geometry import FLUID, WALL
+from .geometry import FLUID
 
 
 @ti.data_oriented
@@ -42,8 +43,7 @@ class ProbeSet:
         self._cnt[None] = 0
         c = ti.Vector([c0, c1, c2])
         for i in self.s.x:
-            k = self.s.kind[i]
-            if self.s.active[i] and (k == FLUID or k == WALL):
+            if self.s.active[i]:
                 d2 = ti.cast(0.0, ti.f64)
                 for a in ti.static(range(self.dim)):
                     d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
@@ -86,19 +86,25 @@ class ProbeSet:
         return self._max[None]
 
     @ti.kernel
-    def _energies(self, gravity: ti.f64) -> ti.types.vector(4, ti.f64):
-        """Sums over the active fluid: |u|^2 / 2 and g z (per unit mass), surface particles, particles."""
+    def _energies(self, gravity: ti.f64) -> ti.types.vector(6, ti.f64):
+        """Sums over the active fluid: |u|^2 / 2 and g z (per unit mass), surface particles, particles, and the PND
+        and count of the interior (non-surface) fluid particles."""
         ke = ti.cast(0.0, ti.f64)
         pe = ti.cast(0.0, ti.f64)
         ns = ti.cast(0.0, ti.f64)
         na = ti.cast(0.0, ti.f64)
+        nsum = ti.cast(0.0, ti.f64)
+        ni = ti.cast(0.0, ti.f64)
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
                 ke += 0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64)
                 pe += gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64)
                 ns += ti.cast(self.s.surface[i], ti.f64)
                 na += 1.0
-        return ti.Vector([ke, pe, ns, na])
+                if self.s.surface[i] == 0:
+                    nsum += ti.cast(self.s.n[i], ti.f64)
+                    ni += 1.0
+        return ti.Vector([ke, pe, ns, na, nsum, ni])
 
     DIAGNOSTICS = ("kinetic_energy", "potential_energy", "fluid_volume", "surface_particles", "excluded_particles")
     DIAGNOSTIC_UNITS = {"kinetic_energy": "J (per m in 2-D)", "potential_energy": "J (per m in 2-D)",
@@ -106,13 +112,19 @@ class ProbeSet:
 
     def diagnostics(self) -> np.ndarray:
         """Global diagnostics: kinetic and potential energy of the fluid (mass rho l0^D per particle, z from the tank
-        floor), fluid volume (active fluid particles x l0^D), surface and excluded particle counts."""
+        floor), fluid volume, surface and excluded particle counts.
+
+        Fluid volume = (active fluid particles) x l0^D / (mean n*/n0 of the interior fluid): each particle's volume
+        is l0^D n0/n*, so a compressed fluid (n* > n0) has a smaller volume.  Surface particles, whose n* is low for
+        want of neighbours, not from expansion, are left out of the mean."""
         c = self.solver.case
         m = c.density * c.l0 ** self.dim
-        ke, pe, ns, n_act = self._energies(c.gravity)
+        ke, pe, ns, n_act, nsum, n_int = self._energies(c.gravity)
+        ratio = (nsum / n_int) / self.solver.n0 if n_int > 0 and nsum > 0 else 1.0
         if self.solver.motion is not None:  # potential energy from the moving floor
             pe -= c.gravity * self.solver.motion.displacement(self.solver.t)[-1] * n_act
-        return np.array([m * ke, m * pe, n_act * c.l0 ** self.dim, ns, self.solver.excluded], dtype=np.float64)
+        return np.array([m * ke, m * pe, n_act * c.l0 ** self.dim / ratio, ns, self.solver.excluded],
+                        dtype=np.float64)
 
     def sample(self) -> np.ndarray:
         """One value per probe, in the order of ``names``.  Probes are fixed to the tank: with a moving tank their

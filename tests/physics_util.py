@@ -1,9 +1,9 @@
-"""Helpers for the physics tests: reference data from tests/data (copied from the project's shared data)."""
+"""Helpers for the physics tests: reference data from taichi_mps/data (copied from the project's shared data)."""
 from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parent / "data"
+DATA = Path(__file__).resolve().parent.parent / "taichi_mps" / "data"
 
 
 def martin_moyce():

@@ -1,0 +1,233 @@
+"""Reference data and accuracy metrics: a change in accuracy is a number, not a picture.
+
+Reference data live in ``taichi_mps/data/<dataset>/`` with their PROVENANCE files (copied from the project's shared
+data, so a fresh clone needs nothing else).  Every metric here compares a run with physics: an experiment, an analytic
+value (rho g depth) or an invariant.
+
+Metrics by case (``metrics_for_run``):
+
+* dam break (``reference = "buchner2002_colicchio_dambreak_2d"``), P1 in t* = t sqrt(g/H), p* = p/(rho g H), H = 0.6 m:
+  ``arrival`` = first t* at which p* reaches 0.1 (same rule on the experiment, Buchner 2002); ``plateau`` = mean p*
+  over t* in [3.0, 5.5] (after the first impact, before the second peak); ``peak`` = max p* in the 1.0 t* after arrival;
+  relative errors against the experiment's values.
+* column collapse (``reference = "martin_moyce_1952_surge_front"``): mean relative error of Z = x/a against the
+  experiment at its points with 0.5 <= T <= 2.5, T = t sqrt(2g/a); the same against Koshizuka & Oka's MPS curve.
+* every pressure probe with ``expected`` (still water): mean over the last third of the run and its relative error.
+* a moving tank (sloshing): peaks of each pressure probe after the motion starts: mean period between major impacts
+  against the excitation period 2 pi / omega, and the fraction of impacts with a double peak ("church roof").
+* every run: fluid-volume drift, and max of (kinetic + potential energy) / its initial value.
+"""
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(__file__).resolve().parent / "data"
+BUCHNER = "buchner2002_colicchio_dambreak_2d"
+MARTIN_MOYCE = "martin_moyce_1952_surge_front"
+H_BUCHNER = 0.6
+ARRIVAL_THRESHOLD = 0.1         # p* that marks the first impact
+PLATEAU_WINDOW = (3.0, 5.5)     # t* window of the post-impact plateau
+FRONT_WINDOW = (0.5, 2.5)       # T window of the Martin & Moyce comparison
+
+
+# -- reference data ------------------------------------------------------------------------------------------------
+def buchner_p1():
+    """Buchner (2002) P1 (x = 3.22 m, z = 0.16 m): (t*, p*), TrixiParticles' digitisation, sorted."""
+    d = np.loadtxt(DATA / BUCHNER / "trixiparticles_exp_pressure_sensor_P1.csv", delimiter=",", skiprows=1)
+    d = d[np.argsort(d[:, 0])]
+    return d[:, 0], d[:, 1]
+
+
+def buchner_p1_pysph():
+    """A second digitisation of the same experiment (PySPH's), sorted by t*."""
+    d = np.loadtxt(DATA / BUCHNER / "pysph_buchner_exp_data.dat")
+    d = d[np.argsort(d[:, 0])]
+    return d[:, 0], d[:, 1]
+
+
+def marrone_p1():
+    """delta-SPH result of Marrone et al. (2011) for P1 (numerical reference)."""
+    d = np.loadtxt(DATA / BUCHNER / "trixiparticles_sim_pressure_sensor_P1.csv", delimiter=",", skiprows=1)
+    d = d[np.argsort(d[:, 0])]
+    return d[:, 0], d[:, 1]
+
+
+def martin_moyce():
+    """Martin & Moyce (1952), n^2 = 2: (T, Z), T = t sqrt(2g/a), Z = x/a (Lethe's tabulation)."""
+    d = np.loadtxt(DATA / MARTIN_MOYCE / "lethe_martin_moyce_n2_2.csv", delimiter=",", comments="#", skiprows=3)
+    return d[:, 0], d[:, 1]
+
+
+def koshizuka_oka_mps():
+    """Koshizuka & Oka (1996) MPS front (numerical reference): (T, Z)."""
+    d = np.loadtxt(DATA / MARTIN_MOYCE / "pysph_koshizuka_oka1996_MPS_numerical.dat")
+    d = d[np.argsort(d[:, 0])]
+    return d[:, 0], d[:, 1]
+
+
+# -- metrics -------------------------------------------------------------------------------------------------------
+def first_crossing(t, y, threshold):
+    """First t at which y reaches ``threshold`` (linear interpolation), nan if never."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    idx = np.nonzero(y >= threshold)[0]
+    if len(idx) == 0:
+        return math.nan
+    k = idx[0]
+    if k == 0:
+        return float(t[0])
+    return float(t[k - 1] + (threshold - y[k - 1]) * (t[k] - t[k - 1]) / (y[k] - y[k - 1]))
+
+
+def _rel(a, b):
+    return float((a - b) / b) if b and a == a else math.nan
+
+
+def dambreak_p1_metrics(t, p, rho=1000.0, g=9.81, H=H_BUCHNER) -> dict:
+    """First-impact arrival, plateau and peak of P1 against Buchner (2002); see the module docstring."""
+    ts, ps = np.asarray(t) * math.sqrt(g / H), np.asarray(p) / (rho * g * H)
+    te, pe = buchner_p1()
+    out = {}
+    a_sim, a_exp = first_crossing(ts, ps, ARRIVAL_THRESHOLD), first_crossing(te, pe, ARRIVAL_THRESHOLD)
+    out["arrival_tstar"], out["arrival_tstar_exp"], out["arrival_rel_error"] = a_sim, a_exp, _rel(a_sim, a_exp)
+    lo, hi = PLATEAU_WINDOW
+    m, me = (ts >= lo) & (ts <= hi), (te >= lo) & (te <= hi)
+    pl = float(ps[m].mean()) if m.any() else math.nan
+    ple = float(pe[me].mean())
+    out["plateau_pstar"], out["plateau_pstar_exp"], out["plateau_rel_error"] = pl, ple, _rel(pl, ple)
+    if a_sim == a_sim:
+        w = (ts >= a_sim) & (ts <= a_sim + 1.0)
+        out["peak_pstar"] = float(ps[w].max()) if w.any() else math.nan
+    else:
+        out["peak_pstar"] = math.nan
+    we = (te >= a_exp) & (te <= a_exp + 1.0)
+    out["peak_pstar_exp"] = float(pe[we].max())
+    out["t_star_end"] = float(ts[-1]) if len(ts) else 0.0
+    return out
+
+
+def front_metrics(t, front, a, g=9.81) -> dict:
+    """Mean relative error of Z(T) against Martin & Moyce (and Koshizuka & Oka's MPS) for 0.5 <= T <= 2.5."""
+    T, Z = np.asarray(t) * math.sqrt(2 * g / a), np.asarray(front) / a
+    out = {}
+    for key, (Tr, Zr) in (("experiment", martin_moyce()), ("koshizuka_oka_mps", koshizuka_oka_mps())):
+        m = (Tr >= FRONT_WINDOW[0]) & (Tr <= FRONT_WINDOW[1]) & (Tr <= T[-1])
+        if not m.any():
+            out[f"front_mean_rel_error_vs_{key}"] = math.nan
+            continue
+        Zs = np.interp(Tr[m], T, Z)
+        out[f"front_mean_rel_error_vs_{key}"] = float(np.mean(np.abs(Zs - Zr[m]) / Zr[m]))
+    out["T_end"] = float(T[-1]) if len(T) else 0.0
+    return out
+
+
+def static_probe_metrics(t, p, expected, t_from=None) -> dict:
+    """Mean of a still-water pressure probe over the last third of the run (or from ``t_from``) against rho g depth."""
+    t, p = np.asarray(t), np.asarray(p)
+    start = t[-1] * 2 / 3 if t_from is None else t_from
+    m = t >= start
+    mean = float(p[m].mean()) if m.any() else math.nan
+    return {"mean": mean, "expected": expected, "rel_error": _rel(mean, expected), "window_s": [float(start),
+                                                                                                float(t[-1])]}
+
+
+def impact_peaks(t, p, t_from=0.0, rel_height=0.5, min_sep=None):
+    """Times of the major pressure peaks after ``t_from``: local maxima above ``rel_height`` of the global max, merged
+    when closer than ``min_sep`` (keeping the first)."""
+    t, p = np.asarray(t), np.asarray(p)
+    m = t >= t_from
+    t, p = t[m], p[m]
+    if len(p) < 3:
+        return np.array([])
+    thr = rel_height * p.max()
+    k = np.nonzero((p[1:-1] >= p[:-2]) & (p[1:-1] > p[2:]) & (p[1:-1] >= thr))[0] + 1
+    peaks = []
+    for i in k:
+        if min_sep is not None and peaks and t[i] - peaks[-1] < min_sep:
+            continue
+        peaks.append(t[i])
+    return np.array(peaks)
+
+
+def sloshing_metrics(t, p, omega, start=0.0) -> dict:
+    """Impact period against 2 pi / omega, and the share of impacts with a "church roof" double peak: a second local
+    maximum above 60 % of the impact's peak, after a dip of at least 10 % of it, within half a period."""
+    T = 2 * math.pi / omega
+    t, p = np.asarray(t), np.asarray(p)
+    peaks = impact_peaks(t, p, t_from=start + 0.5 * T, rel_height=0.5, min_sep=0.5 * T)
+    out = {"excitation_period_s": T, "impacts": int(len(peaks))}
+    if len(peaks) >= 2:
+        per = float(np.mean(np.diff(peaks)))
+        out["impact_period_s"], out["impact_period_rel_error"] = per, _rel(per, T)
+    else:
+        out["impact_period_s"] = out["impact_period_rel_error"] = math.nan
+    doubles = 0
+    for tp in peaks:
+        w = (t >= tp - 0.25 * T) & (t <= tp + 0.25 * T)
+        tw, pw = t[w], p[w]
+        pk = pw.max()
+        loc = np.nonzero((pw[1:-1] >= pw[:-2]) & (pw[1:-1] > pw[2:]) & (pw[1:-1] >= 0.6 * pk))[0] + 1
+        if len(loc) >= 2:
+            a, b = loc[0], loc[-1]
+            if pw[a:b + 1].min() <= 0.9 * min(pw[a], pw[b]):
+                doubles += 1
+    out["double_peak_fraction"] = doubles / len(peaks) if len(peaks) else math.nan
+    return out
+
+
+def global_metrics(probes: dict) -> dict:
+    out = {}
+    if "fluid_volume" in probes and len(probes["fluid_volume"]):
+        v = probes["fluid_volume"]
+        out["volume_drift"] = float(v[-1] / v[0] - 1) if v[0] else math.nan
+    if "kinetic_energy" in probes and "potential_energy" in probes and len(probes["kinetic_energy"]):
+        e = probes["kinetic_energy"] + probes["potential_energy"]
+        e0 = e[0]
+        out["energy_max_over_initial"] = float(e.max() / e0) if e0 else math.nan
+        out["energy_final_over_initial"] = float(e[-1] / e0) if e0 else math.nan
+    return out
+
+
+# -- a run folder --------------------------------------------------------------------------------------------------
+def read_probes(run_dir: Path) -> dict:
+    import h5py
+    with h5py.File(Path(run_dir) / "probes.h5", "r") as f:
+        return {k: f[k][...] for k in f.keys()}
+
+
+def metrics_for(case, probes: dict) -> dict:
+    """Every metric that applies to ``case`` (a :class:`taichi_mps.config.Case`) and its probe series."""
+    t = probes["time"]
+    out = {"case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision}
+    names = {p.name: p for p in case.probes}
+    if case.reference == BUCHNER and "P1" in probes:
+        out["P1_vs_buchner2002"] = dambreak_p1_metrics(t, probes["P1"], case.density, case.gravity)
+    if case.reference == MARTIN_MOYCE and "front" in probes:
+        a = min(b.hi[0] - b.lo[0] for b in case.fluid)
+        out["front_vs_martin_moyce"] = front_metrics(t, probes["front"], a, case.gravity)
+    for n, pr in names.items():
+        if pr.kind == "pressure" and pr.expected and case.motion is None:
+            out[f"{n}_static"] = static_probe_metrics(t, probes[n], pr.expected)
+    if case.motion is not None and getattr(case.motion, "omega", None):
+        for n, pr in names.items():
+            if pr.kind == "pressure":
+                out[f"{n}_sloshing"] = sloshing_metrics(t, probes[n], case.motion.omega, case.motion.start)
+    out["global"] = global_metrics(probes)
+    return out
+
+
+def metrics_for_run(run_dir: Path) -> dict:
+    from .config import load_case
+    run_dir = Path(run_dir)
+    case = load_case(str(run_dir / "case.toml"))
+    m = metrics_for(case, read_probes(run_dir))
+    return m
+
+
+def save_metrics(run_dir: Path, metrics: dict) -> Path:
+    path = Path(run_dir) / "metrics.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(metrics, indent=1, default=float))
+    tmp.replace(path)
+    return path

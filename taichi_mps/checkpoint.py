@@ -1,0 +1,70 @@
+"""Checkpoint and resume: the full solver state in one ``checkpoint.npz``, written atomically (temporary file, then
+rename), so a run killed while writing keeps the previous checkpoint.
+
+Saved: every particle field of the state registry (positions, velocities, explicit acceleration, pressure -- the
+CG's warm start --, PND, kind, surface and active flags), the optional fields a case allocated (minimum neighbour
+pressure, last pressure acceleration for the extrapolated surface, the tank's reference positions), the excluded
+count, the clock (t, step), the driver's schedule (next probe / snapshot / frame / checkpoint times, last max speed,
+which sets the next dt) and the number of frames written.  The tank-motion phase is a function of t, so t restores it.
+"""
+import os
+from pathlib import Path
+
+import numpy as np
+
+NAME = "checkpoint.npz"
+
+
+def state_arrays(solver) -> dict:
+    s = solver.state
+    out = {f.name: getattr(s, f.name).to_numpy() for f in s.registry}
+    if s.pmin is not None:
+        out["pmin"] = s.pmin.to_numpy()
+    if s.ap is not None:
+        out["ap"] = s.ap.to_numpy()
+    if solver.x0 is not None:
+        out["x0"] = solver.x0.to_numpy()
+    return out
+
+
+def save(run_dir: Path, solver, driver: dict) -> Path:
+    path = Path(run_dir) / NAME
+    tmp = Path(run_dir) / (NAME + ".tmp.npz")
+    arrays = state_arrays(solver)
+    meta = dict(driver, t=solver.t, step=solver.step_count, excluded=solver.excluded, N=solver.N,
+                dim=solver.dim, precision=solver.case.precision)
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays, **{f"meta_{k}": np.asarray(v) for k, v in meta.items()})
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load(run_dir: Path) -> tuple[dict, dict]:
+    """(arrays, meta) of a run folder's checkpoint."""
+    path = Path(run_dir) / NAME
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if not k.startswith("meta_")}
+        meta = {k[5:]: z[k].item() for k in z.files if k.startswith("meta_")}
+    return arrays, meta
+
+
+def restore(solver, arrays: dict, meta: dict):
+    """Put a checkpoint back into a solver built from the same case."""
+    from .config import CaseError
+    if meta["N"] != solver.N or meta["dim"] != solver.dim or meta["precision"] != solver.case.precision:
+        raise CaseError(f"checkpoint does not match the case: {meta['N']} particles, {meta['dim']}-D, "
+                        f"{meta['precision']} vs {solver.N}, {solver.dim}-D, {solver.case.precision}")
+    s = solver.state
+    for f in s.registry:
+        getattr(s, f.name).from_numpy(arrays[f.name])
+    if s.pmin is not None:
+        s.pmin.from_numpy(arrays["pmin"])
+    if s.ap is not None:
+        s.ap.from_numpy(arrays["ap"])
+    if solver.x0 is not None:
+        solver.x0.from_numpy(arrays["x0"])
+    solver.t = float(meta["t"])
+    solver.step_count = int(meta["step"])
+    solver.grid.n_excluded[None] = int(meta["excluded"])

@@ -1,0 +1,104 @@
+"""Probes on prescribed particle sets (no time stepping): a pressure probe on a wall reads the wall's pressure, the wave
+gauge reads the surface height, the front ignores detached droplets, and the volume diagnostic sees compression."""
+import numpy as np
+import pytest
+
+from taichi_mps.config import apply_overrides, load_case, load_raw, resolve
+from taichi_mps.geometry import FLUID
+from taichi_mps.probes import ProbeSet
+from taichi_mps.solver import MPSSolver
+
+RHO, G = 1000.0, 9.81
+
+
+def _hydrostatic_field(s, H):
+    """p = rho g (H - z) on every particle below the surface (fluid, wall and ghost), 0 above."""
+    x = s.state.x.to_numpy()
+    p = RHO * G * np.clip(H - x[:, -1], 0.0, None)
+    s.state.p.from_numpy(p.astype(x.dtype))
+    s.grid.build(s.state.x, s.state.active)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_wall_pressure_probes_read_rho_g_depth(ti64, dim):
+    l0 = 0.05 if dim == 3 else 0.02
+    raw = load_raw("hydrostatic")
+    for name, pos in (("side_low", [0.0, 0.25, 0.1]), ("side_mid", [1.0, 0.25, 0.25]),
+                      ("side_high", [0.0, 0.25, 0.4])):
+        raw["probes"].append({"name": name, "kind": "pressure", "position": pos})
+    raw["probes"].append({"name": "gauge", "kind": "wave_gauge", "position": [0.31, 0.2, 0.0]})
+    case = resolve(apply_overrides(raw, [f"numerics.l0={l0}", f"dim{dim}.numerics.l0={l0}"]), dim)
+    s = MPSSolver(case)
+    H = 0.5
+    _hydrostatic_field(s, H)
+    probes = ProbeSet(s, case.probes)
+    vals = dict(zip(probes.names, probes.sample()))
+    # the sensor disc holds fluid layers in front of the face and their mirror images (wall, ghosts) behind it:
+    # symmetric about the face, so a linear pressure field is read exactly where the sensor is
+    assert vals["P_bottom"] == pytest.approx(RHO * G * H, rel=1e-5)
+    for name, z in (("side_low", 0.1), ("side_mid", 0.25), ("side_high", 0.4)):
+        assert vals[name] == pytest.approx(RHO * G * (H - z), rel=1e-5), name
+    assert vals["gauge"] == pytest.approx(H, abs=1e-6)
+
+
+def test_pressure_probe_without_walls_would_read_low(ti64):
+    """The probe must include the solid particles: the fluid alone, on one side of a floor sensor, reads lower by
+    more than 0.4 l0 of depth; the mean over fluid, wall and ghost particles is exact."""
+    case = load_case("hydrostatic", dim=2)
+    s = MPSSolver(case)
+    _hydrostatic_field(s, 0.5)
+    x = s.state.x.to_numpy()
+    kind = s.particles.kind
+    near = np.hypot(x[:, 0] - 0.5, x[:, 1]) < 1.6 * case.l0
+    p = s.state.p.to_numpy()
+    fluid_only = p[near & (kind == FLUID)].mean()
+    probe = ProbeSet(s, case.probes).sample()[0]
+    assert fluid_only < RHO * G * (0.5 - 0.4 * case.l0)
+    assert probe == pytest.approx(RHO * G * 0.5, rel=1e-5)
+
+
+def test_front_ignores_detached_droplets(ti64):
+    case = load_case("martin_moyce", overrides=["numerics.l0=0.02"])
+    s = MPSSolver(case)
+    probes = ProbeSet(s, case.probes)
+    a = 0.2
+    s.grid.build(s.state.x, s.state.active)
+    assert probes.sample()[0] == pytest.approx(a, abs=1e-6)
+    # throw two fluid particles far ahead (a spray of droplets): the front must not jump
+    x = s.state.x.to_numpy()
+    fluid = np.nonzero(s.particles.kind == FLUID)[0]
+    x[fluid[0]] = [0.6, 0.01]
+    x[fluid[1]] = [0.62, 0.01]
+    s.state.x.from_numpy(x)
+    s.grid.build(s.state.x, s.state.active)
+    assert probes.sample()[0] == pytest.approx(a, abs=1e-6)
+    # a coherent tongue of water (a block of 3 x 2 particles) does count
+    for k, (dx, dz) in enumerate([(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (2, 1)]):
+        x[fluid[2 + k]] = [0.5 + dx * case.l0, 0.01 + dz * case.l0]
+    s.state.x.from_numpy(x)
+    s.grid.build(s.state.x, s.state.active)
+    assert probes.sample()[0] == pytest.approx(0.5 + 2.5 * case.l0, abs=1e-6)
+
+
+def test_volume_diagnostic_sees_compression(ti64):
+    case = load_case("hydrostatic", dim=2)
+    s = MPSSolver(case)
+    probes = ProbeSet(s, case.probes)
+    s.grid.build(s.state.x, s.state.active)
+    s.pnd()
+    s.detect_surface(case.beta_low, case.beta_surface, case.alpha_surface * s.f0)
+    v0 = probes.diagnostics()[2]
+    n_fluid = int(np.sum(s.particles.kind == FLUID))
+    # the lattice at rest: n* = n0 inside, so the volume is the block's area (particles x l0^2); the layer just
+    # below the surface, not flagged but short of neighbours above, lowers the mean n* a little (measured +0.4 %)
+    assert n_fluid * case.l0 ** 2 == pytest.approx(1.0 * 0.5, rel=1e-9)
+    assert v0 == pytest.approx(0.5, rel=0.01)
+    # squeeze every fluid particle 1 % towards the floor: PND rises, the volume diagnostic drops by about 1 %
+    x = s.state.x.to_numpy()
+    f = s.particles.kind == FLUID
+    x[f, 1] *= 0.99
+    s.state.x.from_numpy(x)
+    s.grid.build(s.state.x, s.state.active)
+    s.pnd()
+    v1 = probes.diagnostics()[2]
+    assert 0.005 < 1 - v1 / v0 < 0.02, v1 / v0
