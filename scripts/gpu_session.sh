@@ -3,23 +3,26 @@
 # Usage (repo root, on the GPU machine, after the carried wheels are installed): bash scripts/gpu_session.sh PART OUT
 set -u
 part=$1; out=$2; mkdir -p "$out"
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt" 2>&1; cat "$out/gpu.txt"
-lscpu | grep -E "Model name|^CPU\(s\)" >> "$out/gpu.txt"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu-$part.txt" 2>&1
+lscpu | grep -E "Model name|^CPU\(s\)" >> "$out/gpu-$part.txt"; cat "$out/gpu-$part.txt"
 case $part in
 runs)
-  python3 -m pytest -q tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for l0 in 0.02 0.01; do
     d=/tmp/runs/dambreak3d-$l0
-    timeout 280 python3 -m taichi_mps dambreak --arch cuda --l0 $l0 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-$l0.txt"
-    mkdir -p "$out/dambreak3d-$l0"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/dambreak3d-$l0/" 2>/dev/null
+    fr=0.02; [ $l0 = 0.01 ] && fr=0.05
+    timeout 250 python3 -m taichi_mps dambreak --arch cuda --l0 $l0 --out $d --quiet --render --set render.interval=$fr \
+      2>&1 | tail -8 | tee "$out/run-$l0.txt"
+    mkdir -p "$out/dambreak3d-$l0"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml "$out/dambreak3d-$l0/"
+    mkdir -p "$out/dambreak3d-$l0/frames"; cp $d/frames/0000[0-4]?.png "$out/dambreak3d-$l0/frames/" 2>/dev/null
   done ;;
 bench)
-  timeout 330 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cpu,cuda --cpu-threads 1,$(nproc) --steps 20 \
-     --cpu-steps 2 --warmup 3 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 20 \
+  timeout 300 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cpu,cuda --cpu-threads 1,$(nproc) --steps 20 \
+     --cpu-steps 2 --warmup 2 --render-frames 3 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
+  timeout 90 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 20 \
      --out "$out/bench-l0_0.01-f64" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 \
+  timeout 90 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 3 \
      --out "$out/bench-l0_0.02-f32" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 150 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --cg-iters 10 \
+  timeout 150 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
      --out "$out/bench-l0_0.0045-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
 esac

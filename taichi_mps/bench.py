@@ -110,6 +110,7 @@ def worker(cfg: dict) -> dict:
     solver.timer.totals = {p: 0.0 for p in PHASES}
     its = []
     ts = time.perf_counter()
+    info = None
     for _ in range(cfg["steps"]):
         info = solver.step(solver.choose_dt(vmax))
         vmax = info.max_speed
@@ -117,8 +118,8 @@ def worker(cfg: dict) -> dict:
     ti.sync()
     loop = time.perf_counter() - ts
     K = cfg["steps"]
-    phases_ms = {p: 1e3 * v / K for p, v in solver.timer.totals.items()}
-    step_ms = 1e3 * loop / K
+    phases_ms = {p: 1e3 * v / max(K, 1) for p, v in solver.timer.totals.items()}
+    step_ms = 1e3 * loop / max(K, 1)
     N = solver.N
     total_its = int(sum(its))
     cg_iter_ms = 1e3 * solver.timer.totals["ppe_solve"] / total_its if total_its else math.nan
@@ -154,6 +155,9 @@ def worker(cfg: dict) -> dict:
     floor_ms = 1e3 * cg_bytes / bw if bw else math.nan
     spmv_bytes = N * (4 + 4 + 3 * s) + nnz * per_slot
     fb = field_bytes(solver, solver.state, solver.grid, solver.ppe, solver.ops)
+    render_ms = None
+    if cfg.get("render_frames"):
+        render_ms = _render_timing(solver, cfg["render_frames"], cfg.get("render_dir"))
     used1, _ = _gpu_used_mib() if arch == "cuda" else (None, None)
     res = {
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
@@ -162,9 +166,9 @@ def worker(cfg: dict) -> dict:
         "particles": solver.counts(), "N": N, "unknowns": n_unknown, "ppe_nonzeros_offdiag": nnz,
         "steps": K, "warmup_steps": cfg["warmup"], "setup_s": setup, "warmup_s": warm_s,
         "step_ms": step_ms, "phase_ms": phases_ms,
-        "cg_iterations_per_step": total_its / K, "cg_iteration_ms": cg_iter_ms,
+        "cg_iterations_per_step": total_its / max(K, 1), "cg_iteration_ms": cg_iter_ms,
         "cg_bare_iteration_ms": bare_iter_ms, "spmv_ms": spmv_ms,
-        "particle_steps_per_s": N / (step_ms * 1e-3),
+        "particle_steps_per_s": N / (step_ms * 1e-3) if K else None,
         "copy_bandwidth_GBs": bw / 1e9 if bw else None,
         "cg_iteration_bytes": cg_bytes, "cg_floor_ms": floor_ms,
         "cg_iteration_over_floor": bare_iter_ms / floor_ms if floor_ms == floor_ms else None,
@@ -173,9 +177,28 @@ def worker(cfg: dict) -> dict:
         "device_used_mib_before": used0, "device_used_mib_after": used1,
         "device_bytes_per_particle": ((used1 - used0) * 2**20 / N) if used0 is not None and used1 is not None
         else None,
-        "t_simulated": solver.t, "dt_last": info.dt,
+        "t_simulated": solver.t, "dt_last": info.dt if K else None,
+        "render_ms_per_frame": render_ms,
     }
     return res
+
+
+def _render_timing(solver, frames: int, out_dir=None) -> float:
+    """Mean time of an off-screen GGUI frame of the current particle set (first frame excluded: it compiles)."""
+    import tempfile
+
+    from .render import FrameRenderer, RenderUnavailable, pad3
+    try:
+        r = FrameRenderer(solver.case, solver.N)
+    except RenderUnavailable:
+        return None
+    s = solver.state
+    d = Path(out_dir) if out_dir else Path(tempfile.mkdtemp())
+    d.mkdir(parents=True, exist_ok=True)
+    for k in range(frames + 1):
+        r.frame(d / f"bench_{solver.case.dim}d_{solver.N}_{k}.png", solver.t, pad3(s.x.to_numpy()),
+                s.kind_np, p=s.p.to_numpy(), v=s.v.to_numpy(), active=s.active.to_numpy())
+    return 1e3 * float(np.mean(r.frame_times[1:]))
 
 
 def _nnz(ppe):
@@ -292,7 +315,7 @@ def table(results) -> str:
         cells = [name, f"{r['step_ms']:.2f}"] + [f"{r['phase_ms'][p]:.2f}" for p in PHASE_SHORT] + [
             f"{r['cg_iterations_per_step']:.1f}", f"{r['cg_iteration_ms']:.3f}", f"{r['cg_bare_iteration_ms']:.3f}",
             f"{r['cg_floor_ms']:.3f}", f"{r['cg_iteration_over_floor']:.2f}",
-            f"{r['particle_steps_per_s'] / 1e6:.2f}", f"{r['field_bytes_per_particle']:.0f}",
+            f"{(r['particle_steps_per_s'] or 0) / 1e6:.2f}", f"{r['field_bytes_per_particle']:.0f}",
             f"{r.get('speedup_vs_1_cpu_thread', float('nan')):.1f}"]
         lines.append("| " + " | ".join(cells) + " |")
     devs = sorted({f"{r['arch']}: {r['device']}" for r in ok})
@@ -303,7 +326,9 @@ def table(results) -> str:
                      f"{r['copy_bandwidth_GBs']:.0f} GB/s, CG iteration moves {r['cg_iteration_bytes'] / 1e6:.1f} MB"
                      + (f", card memory used {r['device_used_mib_after'] - r['device_used_mib_before']:.0f} MiB "
                         f"({r['device_bytes_per_particle']:.0f} B/particle)"
-                        if r.get("device_bytes_per_particle") is not None else ""))
+                        if r.get("device_bytes_per_particle") is not None else "")
+                     + (f", render {r['render_ms_per_frame']:.0f} ms/frame ({r['N']:,} particles)"
+                        if r.get("render_ms_per_frame") else ""))
     return "\n".join(lines)
 
 

@@ -76,10 +76,13 @@ def bench(argv) -> int:
     p.add_argument("--out", type=Path, help="folder for bench.json, bench.md, bench.png")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--timeout", type=float, default=None, help="seconds per configuration before it is abandoned")
+    p.add_argument("--render-frames", type=int, default=0,
+                   help="also time K off-screen GGUI frames of the particle set (one PNG kept per config in --out)")
     args = p.parse_args(argv)
-    for k in ("steps", "warmup", "cg_iters"):
-        if getattr(args, k) < (1 if k != "warmup" else 1):
-            raise CaseError(f"--{k.replace('_', '-')}: must be >= 1, got {getattr(args, k)}")
+    for k in ("steps", "warmup", "cg_iters", "render_frames"):
+        lo = 1 if k in ("cg_iters",) else 0
+        if getattr(args, k) < lo:
+            raise CaseError(f"--{k.replace('_', '-')}: must be >= {lo}, got {getattr(args, k)}")
     archs = args.archs or (["cpu", "cuda"] if _has_cuda_driver() else ["cpu"])
     for a in archs:
         if a not in ("cpu", "cuda"):
@@ -94,7 +97,8 @@ def bench(argv) -> int:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = _new_dir(args.out, Path("output") / "bench" / f"{case.name}-{case.dim}d-l0_{case.l0:g}-{case.precision}-"
                    f"{stamp}", args.overwrite)
-    base = {"case": args.case, "dim": args.dim, "overrides": sets, "warmup": args.warmup, "cg_iters": args.cg_iters}
+    base = {"case": args.case, "dim": args.dim, "overrides": sets, "warmup": args.warmup, "cg_iters": args.cg_iters,
+            "render_frames": args.render_frames, "render_dir": str(out / "frames")}
     configs = []
     for a in archs:
         if a == "cpu":

@@ -46,7 +46,7 @@ def default_camera(case):
     if case.dim == 3:
         look = [L / 2, W / 2, 0.35 * max(top, 0.5 * Hz)]
         span = max(L, W)
-        dist = 1.15 * max(0.5 * span / (tan * aspect), 0.5 * Hz / tan)
+        dist = 1.0 * max(0.5 * span / tan, 0.5 * Hz / tan)
         d = np.array([-0.25, -1.0, 0.55])
         d /= np.linalg.norm(d)
         pos = list(np.array(look) + dist * d)
