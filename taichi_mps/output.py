@@ -123,6 +123,7 @@ class SnapshotWriter:
                 self.frames.append((t, step, p.name))
             else:
                 p.unlink()
+                p.with_name(p.name + ".json").unlink(missing_ok=True)
         self.frames.sort()
         self._write_index()
 
@@ -157,9 +158,10 @@ class SnapshotWriter:
             import meshio
             n = len(data["x"])
             mesh = meshio.Mesh(data["x"], [("vertex", np.arange(n).reshape(-1, 1))],
-                               point_data={f: a for f, a in data.items() if f != "x"},
-                               field_data={"time": np.array([t]), "step": np.array([step])})
+                               point_data={f: a for f, a in data.items() if f != "x"})
             meshio.write(tmp, mesh, file_format="vtu")
+            # VTU has no place for the time that meshio writes: a side file holds it (the .pvd index too)
+            (self.dir / (name + ".json")).write_text(json.dumps({"time": t, "step": step}))
         os.replace(tmp, final)
         self.frames.append((t, step, name))
         self._write_index()
@@ -206,9 +208,8 @@ def _frame_time(path: Path) -> tuple[float, int]:
         import h5py
         with h5py.File(path, "r") as h:
             return float(h.attrs["time"]), int(h.attrs["step"])
-    import meshio
-    m = meshio.read(path)
-    return float(m.field_data["time"][0]), int(m.field_data["step"][0])
+    meta = json.loads(path.with_name(path.name + ".json").read_text())
+    return float(meta["time"]), int(meta["step"])
 
 
 def list_snapshots(run_dir: Path) -> list[tuple[float, Path]]:
@@ -231,5 +232,5 @@ def read_snapshot(path: Path) -> dict:
     m = meshio.read(path)
     out = {"x": m.points}
     out.update({k: np.asarray(v) for k, v in m.point_data.items()})
-    out["time"] = float(m.field_data["time"][0])
+    out["time"] = _frame_time(path)[0]
     return out
