@@ -215,3 +215,43 @@ def render(argv) -> int:
             imageio.mimsave(mv, imgs, fps=10)
         print(f"movie: {mv}")
     return 0
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+def study(argv) -> int:
+    from .study import main as study_main
+    p = _Parser(prog="python -m taichi_mps study",
+                description="Run a grid of settings of one case and measure each one's cost and error (resumable).")
+    p.add_argument("case")
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=A,B,C",
+                   help="l0, dt, cg_tol, precision, gamma, courant, re_lap, re_pnd, arch, threads (repeatable)")
+    p.add_argument("--dim", type=int, choices=[2, 3])
+    p.add_argument("--t-end", type=float)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed for every run")
+    p.add_argument("--arch", choices=["auto", "cpu", "cuda"], default="cpu")
+    p.add_argument("--threads", type=int, help="CPU threads per run")
+    p.add_argument("--workers", type=int, default=1, help="runs at once with the local executor (default 1)")
+    p.add_argument("--executor", default="local",
+                   help="local (processes), serial, or module:callable returning a concurrent.futures.Executor")
+    p.add_argument("--commands", action="store_true",
+                   help="print one command line per run (for a batch-scheduler job array) and exit")
+    p.add_argument("--out", type=Path, help="study folder (default output/study/<case>-<dim>d); re-using it resumes")
+    args = p.parse_args(argv)
+    if args.workers < 1:
+        raise CaseError(f"--workers: must be >= 1, got {args.workers}")
+    if args.t_end is not None and not args.t_end > 0:
+        raise CaseError(f"--t-end: must be > 0, got {args.t_end}")
+    case = load_case(args.case, dim=args.dim, overrides=args.set)   # validate the fixed part now
+    base = []
+    if args.dim:
+        base += ["--dim", str(args.dim)]
+    if args.t_end:
+        base += ["--t-end", repr(args.t_end)]
+    for s in args.set:
+        base += ["--set", s]
+    base += ["--arch", args.arch]
+    if args.threads:
+        base += ["--threads", str(args.threads)]
+    if args.out is None:
+        args.out = Path("output") / "study" / f"{case.name}-{case.dim}d"
+    return study_main(args, base)

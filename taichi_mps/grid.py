@@ -38,6 +38,7 @@ class NeighbourGrid:
         self.particle_cell = ti.field(ti.i32, shape=max(N, 1))
         self.n_excluded = ti.field(ti.i32, shape=())
         self.n_newly_excluded = ti.field(ti.i32, shape=())
+        self.first_nonfinite = ti.field(ti.i32, shape=())   # lowest id of a particle with a non-finite position
 
     # -- cell arithmetic ---------------------------------------------------------------------------------------
     @ti.func
@@ -65,6 +66,7 @@ class NeighbourGrid:
         for c in self.cell_count:
             self.cell_count[c] = 0
         self.n_newly_excluded[None] = 0
+        self.first_nonfinite[None] = 2147483647
         for i in x:
             cid = -1
             if active[i]:
@@ -77,6 +79,8 @@ class NeighbourGrid:
                     c = self.cell_coord(xi)
                     if self.in_grid(c):
                         cid = self.cell_id(c)
+                else:
+                    ti.atomic_min(self.first_nonfinite[None], i)
                 if cid < 0:
                     active[i] = 0
                     ti.atomic_add(self.n_newly_excluded[None], 1)
@@ -119,7 +123,8 @@ class NeighbourGrid:
                 self.cell_particles[self.cell_start[cid] + slot] = i
 
     def build(self, x, active) -> int:
-        """Bucket every active particle; returns the number newly excluded (left the domain) by this build."""
+        """Bucket every active particle; returns the number newly excluded (left the domain, or non-finite: then
+        ``first_nonfinite`` holds the lowest such id, else 2**31 - 1) by this build."""
         self._count(x, active)
         self._scan_chunks()
         self._scan_totals()

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import checkpoint as ckpt
 from .config import Case
+from .memory import solver_bytes
 from .output import ProbeWriter, SnapshotWriter, write_case, write_json_atomic
 from .pressure import NeighbourOverflow
 from .probes import ProbeSet
@@ -242,6 +243,7 @@ def make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loo
         "dt_min": float(np.min(dts)) if dts else 0.0, "dt_max": float(np.max(dts)) if dts else 0.0,
         "max_courant": float(np.max(courants)) if courants else 0.0,
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,
+        "field_bytes": solver_bytes(solver), "field_bytes_per_particle": solver_bytes(solver) / max(solver.N, 1),
         "snapshots": len(snaps.frames) if snaps is not None else 0,
         "frames": drv["frames"],
     }

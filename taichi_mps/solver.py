@@ -292,11 +292,16 @@ class MPSSolver:
             self.move_tank(d, u)
             self.tank_acc = list(self.motion.acceleration(t1))
         excluded = self.grid.build(self.state.x, self.state.active)                      # 1
+        if excluded:
+            self._check_finite("the update (step 8) of the previous step")
         tm.lap("neighbour_search")
         self.explicit_forces()                                                            # 2
         tm.lap("explicit_forces")
         self.temporary_velocity(dt)                                                       # 3
-        excluded += self.grid.build(self.state.x, self.state.active)
+        new = self.grid.build(self.state.x, self.state.active)
+        if new:
+            self._check_finite("explicit forces / temporary velocity (steps 2-3)")
+        excluded += new
         if self.r_coll > 0:
             self.collision(dt)
         tm.lap("temporary_velocity")
@@ -314,9 +319,14 @@ class MPSSolver:
         self.t += dt
         self.step_count += 1
         courant = vmax * dt / c.l0
-        if not math.isfinite(vmax) or not math.isfinite(stats.residual):
-            raise SimulationError(f"non-finite velocity or pressure at step {self.step_count} (t = {self.t:.6g} s); "
-                                  "reduce numerics.dt or check the case")
+        if not math.isfinite(stats.residual):
+            raise SimulationError(f"non-finite pressure in the PPE solve (step 6) at step {self.step_count} "
+                                  f"(t = {self.t:.6g} s); reduce numerics.dt or check the case")
+        if not math.isfinite(vmax):
+            bad = np.nonzero(~np.all(np.isfinite(self.state.v.to_numpy()), axis=1))[0]
+            raise SimulationError(f"non-finite velocity of particle {int(bad[0]) if len(bad) else -1} after the "
+                                  f"pressure gradient and update (steps 7-8) at step {self.step_count} "
+                                  f"(t = {self.t:.6g} s); reduce numerics.dt or check the case")
         if vmax > self.max_speed_ref:
             raise SimulationError(f"runaway velocity {vmax:.3g} m/s (> 50 sqrt(2 g H) = {self.max_speed_ref:.3g}) at "
                                   f"step {self.step_count}; reduce numerics.dt")
@@ -329,6 +339,15 @@ class MPSSolver:
                                   f"{stats.iterations} iterations (numerics.cg_tol = {c.cg_tol}, cg_max_iter = "
                                   f"{c.cg_max_iter})")
         return StepInfo(dt=dt, cg=stats, max_speed=vmax, courant=courant, excluded_new=excluded)
+
+    def _check_finite(self, phase: str):
+        """A particle excluded for a non-finite position is a numerical failure, not an escape: stop and say where."""
+        i = int(self.grid.first_nonfinite[None])
+        if i < self.N:
+            kind = {FLUID: "fluid", WALL: "wall", GHOST: "ghost"}[int(self.particles.kind[i])]
+            raise SimulationError(f"non-finite position of {kind} particle {i} after {phase}, at step "
+                                  f"{self.step_count + 1} (t = {self.t:.6g} s); the last good state is the last "
+                                  "snapshot or checkpoint; reduce numerics.dt or check the case")
 
     # -- helpers for probes, tests and output -------------------------------------------------------------------------
     def counts(self) -> dict:

@@ -122,3 +122,42 @@ def test_dim_form_switch():
     c2, c3 = load_case("dambreak", dim=2), load_case("dambreak", dim=3)
     assert c2.dim == 2 and len(c2.tank) == 2 and c3.dim == 3 and len(c3.tank) == 3
     assert c3.re_lap == 2.1 and c2.re_lap == 3.1  # auto radii by dimension
+
+
+SUB_BAD = [
+    (["bench", "hydrostatic", "--archs", "tpu"], "unknown arch 'tpu'"),
+    (["bench", "hydrostatic", "--steps", "-1"], "--steps: must be >= 0"),
+    (["bench", "nosuchcase"], "unknown case 'nosuchcase'"),
+    (["study", "hydrostatic", "--vary", "colour=red"], "--vary 'colour': unknown key"),
+    (["study", "hydrostatic", "--vary", "l0=-0.01,0.02"], "values must be > 0"),
+    (["study", "hydrostatic", "--vary", "precision=f16"], "choose from f32, f64"),
+    (["study", "hydrostatic"], "give at least one --vary"),
+    (["plot", "/nonexistent/run"], "no case.toml here"),
+    (["render", "/nonexistent/run"], "no case.toml"),
+    (["hydrostatic", "--checkpoint-every", "soon", "--arch", "cpu"], "--checkpoint-every 'soon'"),
+    (["hydrostatic", "--snapshots", "-1", "--arch", "cpu"], "--snapshots: must be > 0"),
+    (["hydrostatic", "--resume", "/nonexistent/run", "--arch", "cpu"], "needs case.toml and checkpoint.npz"),
+    (["hydrostatic", "--set", "render.resolution=[640]", "--arch", "cpu"], "expected 2 integers"),
+    (["hydrostatic", "--set", 'output.snapshot_fields=["p", "colour"]', "--arch", "cpu"], "snapshot_fields"),
+    (["hydrostatic", "--set", 'render.field="temperature"', "--arch", "cpu"], "render.field"),
+]
+
+
+@pytest.mark.parametrize("args,needle", SUB_BAD)
+def test_bad_subcommand_input(args, needle):
+    r = run_cli(*args)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    err_lines = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+    assert len(err_lines) == 1 and needle in err_lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_render_without_snapshots_is_one_line(tmp_path):
+    out = tmp_path / "run"
+    r = run_cli("hydrostatic", "--arch", "cpu", "--set", "numerics.l0=0.05", "--t-end", "0.01", "--out", str(out),
+                "--quiet")
+    assert r.returncode == 0, r.stderr
+    before = sorted(p.name for p in out.iterdir())
+    r = run_cli("render", str(out))
+    assert r.returncode == 2 and "no snapshots" in r.stderr and "Traceback" not in r.stderr
+    assert sorted(p.name for p in out.iterdir()) == before     # nothing written

@@ -1,0 +1,188 @@
+"""Numerical stability at the extremes: each ends in a stable run or a clear stop, never silent garbage.  Expected
+behaviours are documented in docs/extremes.md.  Scenes are small so the tier stays fast."""
+import math
+
+import numpy as np
+import pytest
+
+from taichi_mps.config import CaseError, load_case, resolve
+from taichi_mps.geometry import FLUID
+from taichi_mps.simulation import run_case
+from taichi_mps.solver import MPSSolver, SimulationError
+
+G = 9.81
+
+
+def _box(tank, fluid, l0, **numerics):
+    return {"geometry": {"tank": tank, "headroom": 0.1, "fluid": [{"min": f[0], "max": f[1]} for f in fluid]},
+            "numerics": {"l0": l0, **numerics}}
+
+
+def _stable(res):
+    s = res.summary
+    assert res.status == "ok", s["message"]
+    for k, v in res.probes.items():
+        assert np.all(np.isfinite(v)), k
+    return s
+
+
+@pytest.mark.parametrize("gamma", [0.0, 1.0])
+def test_gamma_at_both_ends(ti32, gamma):
+    """gamma = 0: pure divergence source; gamma = 1: pure PND source (eq. 8).  Both stay stable in a dam break."""
+    case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", f"numerics.gamma={gamma}",
+                                                   f"dim2.numerics.l0=0.04", "numerics.t_end=0.3"])
+    s = _stable(run_case(case, None))
+    assert s["excluded_particles"] == 0 and s["cg_unconverged"] == 0
+
+
+@pytest.mark.parametrize("nu", [0.0, 1.0])
+def test_viscosity_zero_and_huge(ti32, nu):
+    """nu = 0 compiles no viscous term; nu = 1 m^2/s (10^6 x water) is stable because dt obeys the explicit
+    viscous limit lambda / (4 D nu), and it damps the collapse."""
+    case = load_case("martin_moyce", overrides=["numerics.l0=0.02", f"physics.viscosity={nu}",
+                                                "numerics.t_end=0.15"])
+    res = run_case(case, None)
+    s = _stable(res)
+    if nu > 0:
+        lam = s["lambda0"]
+        assert s["dt_max"] <= lam / (4 * 2 * nu) * (1 + 1e-9)
+        assert res.probes["front"][-1] < 0.2 + 0.02      # a syrup barely moves in 0.15 s
+    else:
+        assert res.probes["front"][-1] > 0.25            # water runs
+
+
+def test_cg_tolerance_unreachable(ti32):
+    """A tolerance f32 cannot reach is capped at cg_max_iter, counted and reported; the run continues -- or stops
+    at once with on_cg_failure = "stop"."""
+    over = ["numerics.l0=0.04", "dim2.numerics.l0=0.04", "numerics.cg_tol=1e-14", "numerics.cg_max_iter=40"]
+    case = load_case("dambreak", dim=2, overrides=over)
+    res = run_case(case, None, max_steps=10)
+    s = _stable(res)
+    assert s["cg_unconverged"] == 10 and s["cg_iterations_max"] == 40
+    case = load_case("dambreak", dim=2, overrides=over + ['numerics.on_cg_failure="stop"'])
+    res = run_case(case, None, max_steps=10)
+    assert res.status == "failed" and "did not converge" in res.summary["message"] and res.summary["steps"] == 1
+
+
+def test_very_coarse_column(ti32):
+    """Five particles across the column (a/5): coarse, but stable, and the front still advances."""
+    case = load_case("martin_moyce", overrides=["numerics.l0=0.04", "numerics.t_end=0.3"])
+    res = run_case(case, None)
+    s = _stable(res)
+    assert s["particles"]["fluid"] == 5 * 10 and s["excluded_particles"] == 0
+    assert res.probes["front"][-1] > 0.3
+
+
+def test_f32_at_fine_spacing(ti32):
+    """f32 at l0 = 2.5 mm (32,000 fluid particles): the f64-accumulated CG still reaches the default tolerance."""
+    raw = _box([0.4, 0.2, 0.25], [([0, 0, 0], [0.4, 0.2, 0.2])], 0.0025)
+    res = run_case(resolve(raw, 2), None, max_steps=3)
+    s = _stable(res)
+    assert s["cg_unconverged"] == 0 and s["particles"]["fluid"] == 160 * 80
+
+
+def test_time_step_far_above_courant(ti32):
+    """dt = 100 x the Courant step: adaptive dt keeps the run stable; without it the run stops at once and names
+    the Courant number."""
+    raw = _box([0.4, 0.2, 0.3], [([0, 0, 0], [0.2, 0.2, 0.15])], 0.02, dt=0.1, t_end=0.2)
+    s = _stable(run_case(resolve(raw, 2), None))
+    assert s["max_courant"] <= 0.5
+    raw["numerics"]["adaptive_dt"] = False
+    res = run_case(resolve(raw, 2), None)
+    assert res.status == "failed" and "Courant number" in res.summary["message"] and res.summary["steps"] <= 2
+
+
+def test_single_fluid_particle_falls_freely(ti64):
+    """One fluid particle: no neighbours, p = 0, free fall z = z0 - g t^2 / 2 (to the symplectic-Euler error), then
+    it lands on the floor and stays in the tank."""
+    l0 = 0.02
+    raw = _box([0.2, 0.2, 0.4], [([0.1, 0.1, 0.3], [0.1 + l0, 0.1 + l0, 0.3 + l0])], l0,
+               precision="f64", dt=1e-3, adaptive_dt=False, max_courant=5.0)
+    case = resolve(raw, 3)
+    s = MPSSolver(case)
+    assert s.counts()["fluid"] == 1
+    i = int(np.nonzero(s.particles.kind == FLUID)[0][0])
+    z0 = s.particles.x[i, -1]
+    for _ in range(100):
+        s.step(1e-3)
+    z = s.state.x.to_numpy()[i, -1]
+    t = s.t
+    # x_{n+1} = x_n + dt u_{n+1}: z_n = z0 - g dt^2 n (n + 1) / 2
+    assert z == pytest.approx(z0 - G * 1e-3 ** 2 * 100 * 101 / 2, abs=1e-9)
+    assert z == pytest.approx(z0 - 0.5 * G * t * t, abs=G * 1e-3 * t)
+    for _ in range(400):
+        s.step(1e-3)
+    x = s.state.x.to_numpy()[i]
+    assert 0 < x[-1] < 0.1 and s.excluded == 0
+
+
+def test_no_fluid_is_a_clear_error():
+    raw = _box([0.4, 0.2, 0.3], [], 0.02)
+    with pytest.raises(CaseError, match="no fluid block"):
+        resolve(raw, 2)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_fluid_touching_the_lid(ti32, dim):
+    """A closed tank filled to its lid: no free surface at all, so the quasi-compressibility term alone keeps the
+    PPE definite; the run stays at rest (pressure finite, nothing moves far)."""
+    l0 = 0.02 if dim == 2 else 0.04
+    raw = _box([0.2, 0.2, 0.16], [([0, 0, 0], [0.2, 0.2, 0.16])], l0, t_end=0.1)
+    raw["geometry"]["lid"] = True
+    res = run_case(resolve(raw, dim), None)
+    s = _stable(res)
+    assert s["excluded_particles"] == 0
+    assert res.probes["kinetic_energy"].max() < 1e-3 * 1000 * G * 0.16 * 0.2 ** (dim - 1) * 0.16
+
+
+def test_nan_stops_with_phase_and_particle(ti32):
+    """A non-finite value is never taken for an escaping particle: the step stops within one step, naming the phase
+    and a particle where it appeared (to within one neighbourhood: a NaN spreads to every neighbour in the step it
+    appears, and the lowest id of the non-finite set is named)."""
+    case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", "dim2.numerics.l0=0.04"])
+    s = MPSSolver(case)
+    s.step(s.choose_dt(0.0))
+    v = s.state.v.to_numpy()
+    i = int(np.nonzero(s.particles.kind == FLUID)[0][17])
+    v[i, 0] = math.nan
+    s.state.v.from_numpy(v)
+    with pytest.raises(SimulationError) as e:
+        for _ in range(3):
+            s.step(s.choose_dt(0.0))
+    msg = str(e.value)
+    import re
+    named = int(re.search(r"particle (\d+)", msg).group(1))
+    x = s.particles.x
+    assert np.linalg.norm(x[named] - x[i]) <= case.re_lap * case.l0 * 1.5, (named, i)
+    assert "steps 2-3" in msg and "non-finite" in msg
+    assert s.step_count == 1
+
+
+def test_inf_position_stops(ti32):
+    case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", "dim2.numerics.l0=0.04"])
+    s = MPSSolver(case)
+    s.step(s.choose_dt(0.0))
+    x = s.state.x.to_numpy()
+    i = int(np.nonzero(s.particles.kind == FLUID)[0][5])
+    x[i, 1] = math.inf
+    s.state.x.from_numpy(x)
+    with pytest.raises(SimulationError, match=f"particle {i} after the update"):
+        s.step(s.choose_dt(0.0))
+
+
+@pytest.mark.long
+def test_long_still_water(ti32):
+    """>= 20,000 steps of still water: bottom pressure and fluid volume drift < 1 %, no explosion.  About 6 min on
+    one core; run with ``pytest -m long`` (measured result in docs/extremes.md)."""
+    raw = _box([0.3, 0.2, 0.15], [([0, 0, 0], [0.3, 0.2, 0.1])], 0.01, t_end=100.0)
+    raw["output"] = {"probe_interval": 0.05}
+    raw["probes"] = [{"name": "P", "kind": "pressure", "position": [0.15, 0.1, 0.0], "expected": 981.0}]
+    res = run_case(resolve(raw, 2), None, max_steps=20000)
+    s = _stable(res)
+    assert s["steps"] == 20000 and s["excluded_particles"] == 0
+    t, p, vol = res.probes["time"], res.probes["P"], res.probes["fluid_volume"]
+    early = (t > 1.0) & (t < 2.0)
+    late = t > t[-1] - 1.0
+    assert abs(p[late].mean() / p[early].mean() - 1) < 0.01
+    assert abs(p[late].mean() / 981.0 - 1) < 0.03
+    assert abs(vol[late].mean() / vol[early].mean() - 1) < 0.01

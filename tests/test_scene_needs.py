@@ -1,0 +1,73 @@
+"""Model only what a scene requires: no motion code without motion, no probe kernels without probes, no rendering
+without rendering, 2-D fields for 2-D scenes, a grid and memory that grow with the scene, no layers on open sides."""
+import subprocess
+import sys
+
+import numpy as np
+
+from taichi_mps.config import load_case
+from taichi_mps.geometry import GHOST, WALL
+from taichi_mps.memory import solver_bytes
+from taichi_mps.probes import ProbeSet
+from taichi_mps.simulation import run_case
+from taichi_mps.solver import MPSSolver
+
+
+def _compiled(kernel) -> int:
+    return len(kernel._primal.compiled_kernels)
+
+
+def test_fixed_tank_compiles_no_motion_kernel(ti32):
+    before = _compiled(MPSSolver.move_tank)
+    res = run_case(load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", "dim2.numerics.l0=0.04"]), None,
+                   max_steps=3)
+    assert res.status == "ok"
+    assert _compiled(MPSSolver.move_tank) == before          # never compiled for a fixed tank
+    # the positive control: a moving tank does compile it
+    run_case(load_case("sloshing", dim=2, overrides=["dim2.numerics.l0=0.02"]), None, max_steps=2)
+    assert _compiled(MPSSolver.move_tank) == before + 1
+
+
+def test_no_pressure_probe_no_pressure_kernel(ti32):
+    before = _compiled(ProbeSet._pressure)
+    run_case(load_case("martin_moyce", overrides=["numerics.l0=0.04"]), None, max_steps=2)   # front only
+    assert _compiled(ProbeSet._pressure) == before
+    run_case(load_case("hydrostatic", overrides=["numerics.l0=0.05"]), None, max_steps=2)    # P_bottom
+    assert _compiled(ProbeSet._pressure) == before + 1
+
+
+def test_memory_grows_with_the_scene(ti32):
+    """Field memory is proportional to the particle count (no fixed maximum), and 2-D costs less per particle."""
+    sizes = {}
+    for l0 in (0.04, 0.02):
+        s = MPSSolver(load_case("hydrostatic", dim=2, overrides=[f"numerics.l0={l0}"]))
+        sizes[l0] = (s.N, solver_bytes(s), s.grid.ncell)
+        assert s.state.x.n == 2                                    # 2-D vectors for a 2-D scene
+    (n1, b1, c1), (n2, b2, c2) = sizes[0.04], sizes[0.02]
+    assert n2 > 3 * n1
+    assert 0.8 < (b2 / n2) / (b1 / n1) < 1.25
+    assert 2.5 < c2 / c1 < 5                                        # the grid follows the scene's box (h = re)
+    s3 = MPSSolver(load_case("hydrostatic", dim=3, overrides=["dim3.numerics.l0=0.05"]))
+    assert solver_bytes(s3) / s3.N > b2 / n2
+
+
+def test_open_top_has_no_lid_layers(ti32):
+    case = load_case("dambreak", dim=2)
+    s = MPSSolver(case)
+    solid = np.isin(s.particles.kind, [WALL, GHOST])
+    top = case.tank[-1]
+    assert not np.any(s.particles.x[solid, -1] > top)
+    closed = load_case("sloshing", dim=2)                           # lid = true: wall + ghosts above
+    sc = MPSSolver(closed)
+    assert np.any(sc.particles.x[np.isin(sc.particles.kind, [WALL, GHOST]), -1] > closed.tank[-1])
+
+
+def test_plain_run_imports_no_rendering_or_motion():
+    code = ("import sys, taichi as ti; ti.init(arch=ti.cpu, log_level=ti.ERROR)\n"
+            "from taichi_mps.config import load_case\nfrom taichi_mps.simulation import run_case\n"
+            "run_case(load_case('hydrostatic', overrides=['numerics.l0=0.05']), None, max_steps=2)\n"
+            "print([m for m in ('taichi_mps.render', 'taichi_mps.motion', 'taichi_mps.plotting', 'matplotlib') "
+            "if m in sys.modules])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"
