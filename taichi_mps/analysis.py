@@ -151,28 +151,43 @@ def impact_peaks(t, p, t_from=0.0, rel_height=0.5, min_sep=None):
 
 
 def sloshing_metrics(t, p, omega, start=0.0) -> dict:
-    """Impact period against 2 pi / omega, and the share of impacts with a "church roof" double peak: a second local
-    maximum above 60 % of the impact's peak, after a dip of at least 10 % of it, within half a period."""
+    """Impact period against 2 pi / omega, and the share of impacts with a "church roof" double peak.
+
+    Impacts: major peaks (above 35 % of the global maximum) at least half a period apart.  Double peak: after the
+    impact, while the (0.02 s moving-average) pressure stays above 5 % of the impact's peak and within 0.6 of a
+    period, it dips and rises again to a second maximum of at least 30 % of the peak, the dip lying at least 15 %
+    below that second maximum (the water running back down the wall after the jet's impact)."""
     T = 2 * math.pi / omega
     t, p = np.asarray(t), np.asarray(p)
-    peaks = impact_peaks(t, p, t_from=start + 0.5 * T, rel_height=0.5, min_sep=0.5 * T)
+    peaks = impact_peaks(t, p, t_from=start + 0.5 * T, rel_height=0.35, min_sep=0.5 * T)
     out = {"excitation_period_s": T, "impacts": int(len(peaks))}
     if len(peaks) >= 2:
         per = float(np.mean(np.diff(peaks)))
         out["impact_period_s"], out["impact_period_rel_error"] = per, _rel(per, T)
     else:
         out["impact_period_s"] = out["impact_period_rel_error"] = math.nan
+    dts = np.diff(t)
+    w = max(1, int(round(0.02 / float(np.median(dts))))) if len(dts) else 1
+    ps = np.convolve(p, np.ones(w) / w, mode="same")
     doubles = 0
+    seconds = []
     for tp in peaks:
-        w = (t >= tp - 0.25 * T) & (t <= tp + 0.25 * T)
-        tw, pw = t[w], p[w]
-        pk = pw.max()
-        loc = np.nonzero((pw[1:-1] >= pw[:-2]) & (pw[1:-1] > pw[2:]) & (pw[1:-1] >= 0.6 * pk))[0] + 1
-        if len(loc) >= 2:
-            a, b = loc[0], loc[-1]
-            if pw[a:b + 1].min() <= 0.9 * min(pw[a], pw[b]):
-                doubles += 1
+        k0 = int(np.searchsorted(t, tp))
+        pk = ps[max(0, k0 - w):k0 + w + 1].max()
+        k1 = k0
+        while k1 + 1 < len(t) and t[k1 + 1] <= tp + 0.6 * T and ps[k1 + 1] > 0.05 * pk:
+            k1 += 1
+        late = np.nonzero(t[k0:k1 + 1] >= tp + 0.15 * T)[0]
+        if len(late) == 0:
+            continue
+        j = k0 + late[int(np.argmax(ps[k0 + late]))]
+        second = ps[j]
+        dip = ps[k0:j + 1].min()
+        if second >= 0.3 * pk and dip <= 0.85 * second and j < k1:
+            doubles += 1
+            seconds.append(float(t[j] - tp))
     out["double_peak_fraction"] = doubles / len(peaks) if len(peaks) else math.nan
+    out["second_peak_delay_s"] = float(np.mean(seconds)) if seconds else math.nan
     return out
 
 

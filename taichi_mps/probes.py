@@ -4,7 +4,9 @@
   sensor on a wall face thus averages the fluid layers in front of the face and the wall and ghost layers behind it,
   mirror images of each other, so it reads the pressure at the face: exactly, for a linear (hydrostatic) field
   (tests/test_probes.py), and never a constant zero.  Wall pressures come from the PPE, ghost pressures from the
-  hydrostatically shifted interpolation.  No particle in range -> 0.
+  hydrostatically shifted interpolation.  With ``numerics.clamp_negative_pressure`` (the default) the probe averages
+  max(p, 0), the pressure the gradient model acts with (a tensile PPE value is not a pressure the fluid feels).
+  No particle in range -> 0.
 * ``wave_gauge`` free-surface height at (x[, y]): the top of the highest fluid particle (centre + l0/2) within a
   horizontal distance ``radius`` l0 of the gauge; 0 when the column is dry.
 * ``front``      the water front along x (or y): the furthest leading edge (centre + l0/2) among fluid particles that
@@ -48,7 +50,8 @@ class ProbeSet:
                 for a in ti.static(range(self.dim)):
                     d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
                 if d2 < radius * radius:
-                    self._sum[None] += ti.cast(self.s.p[i], ti.f64)
+                    # the pressure the solver acts with: max(p, 0) when negative pressures are clamped
+                    self._sum[None] += ti.cast(self.solver.ops._p(i), ti.f64)
                     self._cnt[None] += 1
         out = ti.cast(0.0, ti.f64)
         if self._cnt[None] > 0:

@@ -246,16 +246,23 @@ def write_outputs(study_dir: Path, case: str, vary: dict, rows: list[dict]):
     pts = [(r.get("s_per_sim_s", math.nan), r.get("error", math.nan)) for r in rows]
     front = set(pareto(pts))
     name = next((r["error_name"] for r in rows if r.get("error_name") not in (None, "n/a")), "error")
-    lines = [f"# study: {case}", "", f"error = {name}; cost = wall seconds per simulated second; diff = RMS "
-             "difference of the probe histories to the finest run, relative; * = on the efficient front", "",
+    probes = []
+    for r in rows:
+        for k in (r.get("diff_to_finest") or {}):
+            if k not in probes:
+                probes.append(k)
+    lines = [f"# study: {case}", "", f"error = {name}; cost = wall seconds per simulated second; "
+             "'diff X' = RMS difference of probe X's history to the finest run's, over the finest's RMS; "
+             "* = on the efficient front (error vs cost)", "",
              "| " + " | ".join(keys + ["status", "particles", "s / sim s", "ms/step", "MiB", "CG it", "error",
-                                       "volume drift", "diff to finest", ""]) + " |",
-             "|" + "---|" * (len(keys) + 10)]
+                                       "volume drift"] + [f"diff {p}" for p in probes] + [""]) + " |",
+             "|" + "---|" * (len(keys) + 9 + len(probes))]
     for i, r in enumerate(rows):
+        d = r.get("diff_to_finest") or {}
         vals = [f"{r.get(k)}" for k in keys] + [
             r.get("status", ""), f"{r.get('particles', '')}", _f(r.get("s_per_sim_s")), _f(r.get("ms_per_step")),
-            _f(r.get("field_mib")), _f(r.get("cg_iterations")), _pct(r.get("error")), _pct(r.get("volume_drift")),
-            "finest" if r.get("finest") else _pct(r.get("diff_to_finest_max")), "*" if i in front else ""]
+            _f(r.get("field_mib")), _f(r.get("cg_iterations")), _pct(r.get("error")), _pct(r.get("volume_drift"))] + [
+            ("finest" if r.get("finest") else _pct(d.get(p))) for p in probes] + ["*" if i in front else ""]
         lines.append("| " + " | ".join(vals) + " |")
     (study_dir / "study.md").write_text("\n".join(lines) + "\n")
     try:

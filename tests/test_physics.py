@@ -29,7 +29,7 @@ def settle(case, t_end, t_avg):
         if s.t >= t_avg and s.step_count % 10 == 0:
             x, p = s.state.x.to_numpy(), s.state.p.to_numpy()
             pairs.append((H - x[fluid, -1], p[fluid]))
-            bottom.append(probes.sample()[0])
+            bottom.append(probes.sample())
     return s, pairs, np.array(bottom), n_start, volume_pnd(s, fluid), H
 
 
@@ -54,8 +54,11 @@ def test_hydrostatic_2d_bottom_pressure_and_volume(ti32):
     s, pairs, bottom, n_start, n_end, H = hydrostatic_2d()
     pgh = RHO * G * H
     assert s.excluded == 0
-    # mean pressure at the tank bottom (probe P_bottom, 1.0-1.5 s) within 3 % of rho g H
-    assert abs(bottom.mean() / pgh - 1) < 0.03, bottom.mean()
+    # every wall probe (bottom and two side walls, 1.0-1.3 s) within 3 % of rho g depth
+    case = load_case("hydrostatic", dim=2)
+    for k, pr in enumerate(case.probes):
+        assert abs(bottom[:, k].mean() / pr.expected - 1) < 0.03, (pr.name, bottom[:, k].mean(), pr.expected)
+    assert case.probes[0].expected == pgh
     # volume (mean PND below the surface) drift <= 1 %
     assert abs(n_end / n_start - 1) <= 0.01, (n_start, n_end)
 
@@ -86,7 +89,9 @@ def test_hydrostatic_3d_coarse(ti32):
     2.3 %, volume drift +0.26 % (README); at the case's default l0 = 0.025 m it reads -0.17 % (one 9-minute run)."""
     case, s, pairs, bottom, n_start, n_end, H = hydrostatic_3d()
     assert s.excluded == 0
-    assert abs(bottom.mean() / (RHO * G * H) - 1) < 0.045, bottom.mean()
+    assert abs(bottom[:, 0].mean() / (RHO * G * H) - 1) < 0.045, bottom[:, 0].mean()
+    for k, pr in enumerate(case.probes):
+        assert abs(bottom[:, k].mean() / pr.expected - 1) < 0.06, (pr.name, bottom[:, k].mean())
     assert pressure_rms(pairs, H) <= 0.05
     assert abs(n_end / n_start - 1) <= 0.01, (n_start, n_end)
 

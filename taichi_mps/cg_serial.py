@@ -1,0 +1,88 @@
+"""The PPE's Jacobi-PCG as one serial kernel: the CPU path for small problems.
+
+On the CPU a Taichi kernel launch costs about 0.1-0.3 ms, and the parallel CG of ``pressure.py`` launches three
+kernels per iteration: below some ten thousand unknowns the launches, not the arithmetic, set the time of a solve.
+This kernel runs the whole solve (init, every iteration, the residual test) in one launch on one thread, with the
+same operator, preconditioner, warm start, f64 dot products and stopping rule |r| <= tol |b|, so it gives the same
+iterates up to the order of the floating-point sums.  ``PressureSolver`` picks it on the CPU when the particle
+count is at most ``numerics.cg_serial_below`` (0 disables it); CUDA always runs the parallel CG.
+"""
+import taichi as ti
+
+
+@ti.data_oriented
+class SerialCG:
+    def __init__(self, ppe):
+        self.ppe = ppe
+        self.out = ti.field(ti.f64, shape=3)      # iterations, |r|^2, |b|^2
+
+    @ti.kernel
+    def _solve(self, max_iter: ti.i32, tol2: ti.f64):
+        ppe = ti.static(self.ppe)
+        s = ti.static(self.ppe.s)
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            bb = ti.cast(0.0, ti.f64)
+            rz = ti.cast(0.0, ti.f64)
+            rr = ti.cast(0.0, ti.f64)
+            for i in range(ppe.N):
+                if ppe.unknown[i]:
+                    ri = ppe.b[i] - ppe._apply(i, s.p)
+                    zi = ri * ppe.inv_diag[i]
+                    ppe.r[i] = ri
+                    ppe.d[i] = zi
+                    bb += ti.cast(ppe.b[i], ti.f64) ** 2
+                    rz += ti.cast(ri, ti.f64) * zi
+                    rr += ti.cast(ri, ti.f64) ** 2
+                else:
+                    ppe.r[i] = 0.0
+                    ppe.d[i] = 0.0
+                    ppe.q[i] = 0.0
+            it = 0
+            if bb == 0.0:
+                for i in range(ppe.N):
+                    if ppe.unknown[i]:
+                        s.p[i] = 0.0
+            else:
+                while rr > tol2 * bb and it < max_iter:
+                    pq = ti.cast(0.0, ti.f64)
+                    for i in range(ppe.N):
+                        if ppe.unknown[i]:
+                            qi = ppe._apply(i, ppe.d)
+                            ppe.q[i] = qi
+                            pq += ti.cast(ppe.d[i], ti.f64) * qi
+                    al = ti.cast(0.0, ti.f64)
+                    if pq != 0.0:
+                        al = rz / pq
+                    a = ti.cast(al, s.real)
+                    rz_new = ti.cast(0.0, ti.f64)
+                    rr = 0.0
+                    for i in range(ppe.N):
+                        if ppe.unknown[i]:
+                            s.p[i] += a * ppe.d[i]
+                            ri = ppe.r[i] - a * ppe.q[i]
+                            zi = ri * ppe.inv_diag[i]
+                            ppe.r[i] = ri
+                            ppe.z[i] = zi
+                            rz_new += ti.cast(ri, ti.f64) * zi
+                            rr += ti.cast(ri, ti.f64) ** 2
+                    bt = ti.cast(0.0, ti.f64)
+                    if rz != 0.0:
+                        bt = rz_new / rz
+                    rz = rz_new
+                    b = ti.cast(bt, s.real)
+                    for i in range(ppe.N):
+                        if ppe.unknown[i]:
+                            ppe.d[i] = ppe.z[i] + b * ppe.d[i]
+                    it += 1
+                    if not (rr < 1e300):   # non-finite: stop, the caller reports it
+                        break
+            self.out[0] = it
+            self.out[1] = rr
+            self.out[2] = bb
+
+    def solve(self, tol: float, max_iter: int):
+        """(iterations, |r|^2, |b|^2) after solving A p = b in place in ``state.p``."""
+        self._solve(max_iter, tol * tol)
+        o = self.out.to_numpy()
+        return int(o[0]), float(o[1]), float(o[2])

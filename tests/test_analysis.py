@@ -1,0 +1,65 @@
+"""The accuracy metrics themselves, on signals with known answers (the experiments' own data, synthetic signals)."""
+import math
+
+import numpy as np
+import pytest
+
+from taichi_mps import analysis as an
+
+
+def test_first_crossing_interpolates():
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    y = np.array([0.0, 0.0, 1.0, 1.0])
+    assert an.first_crossing(t, y, 0.25) == pytest.approx(1.25)
+    assert math.isnan(an.first_crossing(t, y, 2.0))
+
+
+def test_dambreak_metric_of_the_experiment_is_zero():
+    te, pe = an.buchner_p1()
+    H, g = 0.6, 9.81
+    m = an.dambreak_p1_metrics(te / math.sqrt(g / H), pe * 1000 * g * H)
+    assert m["arrival_rel_error"] == pytest.approx(0, abs=1e-12)
+    assert m["plateau_rel_error"] == pytest.approx(0, abs=1e-12)
+    assert m["arrival_tstar_exp"] == pytest.approx(2.48, abs=0.05)      # Buchner's first impact at P1
+    assert 0.5 < m["plateau_pstar_exp"] < 0.6
+    # a signal 10 % late and 20 % low is measured as such
+    m = an.dambreak_p1_metrics(1.1 * te / math.sqrt(g / H), 0.8 * pe * 1000 * g * H)
+    assert m["arrival_rel_error"] == pytest.approx(0.1, abs=0.02)
+    assert m["plateau_rel_error"] == pytest.approx(-0.2, abs=0.05)
+
+
+def test_front_metric_of_the_experiment_is_zero():
+    T, Z = an.martin_moyce()
+    a, g = 0.2, 9.81
+    m = an.front_metrics(T / math.sqrt(2 * g / a), Z * a, a, g)
+    assert m["front_mean_rel_error_vs_experiment"] == pytest.approx(0, abs=1e-12)
+    m = an.front_metrics(T / math.sqrt(2 * g / a), 1.1 * Z * a, a, g)
+    assert m["front_mean_rel_error_vs_experiment"] == pytest.approx(0.1, abs=1e-9)
+
+
+def test_sloshing_metric_on_a_church_roof_signal():
+    """Impacts every period T, each a sharp peak followed 0.3 T later by a lower, broader second peak."""
+    omega = 4.49
+    T = 2 * math.pi / omega
+    t = np.arange(0, 6 * T, 0.002)
+    p = np.zeros_like(t)
+    for k in range(1, 6):
+        t0 = k * T
+        p += 3000 * np.exp(-((t - t0) / 0.02) ** 2) + 1500 * np.exp(-((t - t0 - 0.3 * T) / 0.06) ** 2)
+        p += 800 * ((t > t0) & (t < t0 + 0.4 * T))
+    m = an.sloshing_metrics(t, p, omega)
+    assert m["impacts"] == 5
+    assert m["impact_period_rel_error"] == pytest.approx(0, abs=0.01)
+    assert m["double_peak_fraction"] == 1.0
+    assert m["second_peak_delay_s"] == pytest.approx(0.3 * T, abs=0.03)
+    # a single hump per impact is not a church roof
+    q = np.zeros_like(t)
+    for k in range(1, 6):
+        q += 2000 * np.exp(-((t - k * T) / 0.08) ** 2)
+    assert an.sloshing_metrics(t, q, omega)["double_peak_fraction"] == 0.0
+
+
+def test_pareto_front():
+    from taichi_mps.study import pareto
+    pts = [(1.0, 0.3), (2.0, 0.2), (3.0, 0.25), (4.0, 0.1), (5.0, 0.1), (float("nan"), 0.0)]
+    assert pareto(pts) == [0, 1, 3]
