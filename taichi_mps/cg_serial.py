@@ -18,62 +18,60 @@ class SerialCG:
 
     @ti.kernel
     def _solve(self, max_iter: ti.i32, tol2: ti.f64):
-        ppe = ti.static(self.ppe)
-        s = ti.static(self.ppe.s)
         ti.loop_config(serialize=True)
         for _ in range(1):
             bb = ti.cast(0.0, ti.f64)
             rz = ti.cast(0.0, ti.f64)
             rr = ti.cast(0.0, ti.f64)
-            for i in range(ppe.N):
-                if ppe.unknown[i]:
-                    ri = ppe.b[i] - ppe._apply(i, s.p)
-                    zi = ri * ppe.inv_diag[i]
-                    ppe.r[i] = ri
-                    ppe.d[i] = zi
-                    bb += ti.cast(ppe.b[i], ti.f64) ** 2
+            for i in range(self.ppe.N):
+                if self.ppe.unknown[i]:
+                    ri = self.ppe.b[i] - self.ppe._apply(i, self.ppe.s.p)
+                    zi = ri * self.ppe.inv_diag[i]
+                    self.ppe.r[i] = ri
+                    self.ppe.d[i] = zi
+                    bb += ti.cast(self.ppe.b[i], ti.f64) ** 2
                     rz += ti.cast(ri, ti.f64) * zi
                     rr += ti.cast(ri, ti.f64) ** 2
                 else:
-                    ppe.r[i] = 0.0
-                    ppe.d[i] = 0.0
-                    ppe.q[i] = 0.0
+                    self.ppe.r[i] = 0.0
+                    self.ppe.d[i] = 0.0
+                    self.ppe.q[i] = 0.0
             it = 0
             if bb == 0.0:
-                for i in range(ppe.N):
-                    if ppe.unknown[i]:
-                        s.p[i] = 0.0
+                for i in range(self.ppe.N):
+                    if self.ppe.unknown[i]:
+                        self.ppe.s.p[i] = 0.0
             else:
                 while rr > tol2 * bb and it < max_iter:
                     pq = ti.cast(0.0, ti.f64)
-                    for i in range(ppe.N):
-                        if ppe.unknown[i]:
-                            qi = ppe._apply(i, ppe.d)
-                            ppe.q[i] = qi
-                            pq += ti.cast(ppe.d[i], ti.f64) * qi
+                    for i in range(self.ppe.N):
+                        if self.ppe.unknown[i]:
+                            qi = self.ppe._apply(i, self.ppe.d)
+                            self.ppe.q[i] = qi
+                            pq += ti.cast(self.ppe.d[i], ti.f64) * qi
                     al = ti.cast(0.0, ti.f64)
                     if pq != 0.0:
                         al = rz / pq
-                    a = ti.cast(al, s.real)
+                    a = ti.cast(al, self.ppe.s.real)
                     rz_new = ti.cast(0.0, ti.f64)
                     rr = 0.0
-                    for i in range(ppe.N):
-                        if ppe.unknown[i]:
-                            s.p[i] += a * ppe.d[i]
-                            ri = ppe.r[i] - a * ppe.q[i]
-                            zi = ri * ppe.inv_diag[i]
-                            ppe.r[i] = ri
-                            ppe.z[i] = zi
+                    for i in range(self.ppe.N):
+                        if self.ppe.unknown[i]:
+                            self.ppe.s.p[i] += a * self.ppe.d[i]
+                            ri = self.ppe.r[i] - a * self.ppe.q[i]
+                            zi = ri * self.ppe.inv_diag[i]
+                            self.ppe.r[i] = ri
+                            self.ppe.z[i] = zi
                             rz_new += ti.cast(ri, ti.f64) * zi
                             rr += ti.cast(ri, ti.f64) ** 2
                     bt = ti.cast(0.0, ti.f64)
                     if rz != 0.0:
                         bt = rz_new / rz
                     rz = rz_new
-                    b = ti.cast(bt, s.real)
-                    for i in range(ppe.N):
-                        if ppe.unknown[i]:
-                            ppe.d[i] = ppe.z[i] + b * ppe.d[i]
+                    b = ti.cast(bt, self.ppe.s.real)
+                    for i in range(self.ppe.N):
+                        if self.ppe.unknown[i]:
+                            self.ppe.d[i] = self.ppe.z[i] + b * self.ppe.d[i]
                     it += 1
                     if not (rr < 1e300):   # non-finite: stop, the caller reports it
                         break

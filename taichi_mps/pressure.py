@@ -44,9 +44,11 @@ class NeighbourOverflow(RuntimeError):
 @ti.data_oriented
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
-                 slots: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False):
+                 slots: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False,
+                 serial: bool = False):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
+        self.N = N
         self.rho = density
         self.g = gravity
         self.gamma = gamma
@@ -72,6 +74,10 @@ class PressureSolver:
         self.tank_acc = ti.Vector.field(state.dim, real, shape=()) if moving_tank else None  # its acceleration
         for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta"):
             setattr(self, name, ti.field(ti.f64, shape=()))
+        self.serial = None
+        if serial:  # the whole solve in one launch (small problems on the CPU), see cg_serial.py
+            from .cg_serial import SerialCG
+            self.serial = SerialCG(self)
 
     # ---------------------------------------------------------------------------------------------------------
     @ti.func
@@ -194,6 +200,13 @@ class PressureSolver:
 
     def cg(self) -> SolveStats:
         """Solve A p = b in place in ``state.p`` (warm start from its current values)."""
+        if self.serial is not None:
+            it, rr, bb = self.serial.solve(self.tol, self.max_iter)
+            nu = self.n_unknown[None]
+            if bb == 0.0:
+                return SolveStats(0, 0.0, True, nu)
+            res = math.sqrt(rr / bb) if math.isfinite(rr) else float("nan")
+            return SolveStats(it, res, bool(rr <= self.tol ** 2 * bb), nu)
         self._cg_init()
         bb = self.bb[None]
         nu = self.n_unknown[None]

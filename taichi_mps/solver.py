@@ -94,7 +94,8 @@ class MPSSolver:
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
                                   case.compressibility, slots, case.cg_tol, case.cg_max_iter, check,
-                                  moving_tank=case.motion is not None)
+                                  moving_tank=case.motion is not None,
+                                  serial=(not arch_is_gpu) and self.N <= case.cg_serial_below)
         g = [0.0] * self.dim
         g[-1] = -case.gravity
         self.g_vec = ti.Vector(g, dt=self.real)

@@ -31,3 +31,13 @@ def has_cuda() -> bool:
         ok = False
     ti.reset()
     return ok
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``long`` (many minutes) run only when asked for by name: ``pytest -m long``."""
+    if "long" in (config.getoption("markexpr") or ""):
+        return
+    skip = pytest.mark.skip(reason="long tier: run with pytest -m long")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)

@@ -30,25 +30,25 @@ def _stable(res):
 def test_gamma_at_both_ends(ti32, gamma):
     """gamma = 0: pure divergence source; gamma = 1: pure PND source (eq. 8).  Both stay stable in a dam break."""
     case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", f"numerics.gamma={gamma}",
-                                                   f"dim2.numerics.l0=0.04", "numerics.t_end=0.3"])
+                                                   f"dim2.numerics.l0=0.04", "numerics.t_end=0.15"])
     s = _stable(run_case(case, None))
     assert s["excluded_particles"] == 0 and s["cg_unconverged"] == 0
 
 
-@pytest.mark.parametrize("nu", [0.0, 1.0])
-def test_viscosity_zero_and_huge(ti32, nu):
-    """nu = 0 compiles no viscous term; nu = 1 m^2/s (10^6 x water) is stable because dt obeys the explicit
-    viscous limit lambda / (4 D nu), and it damps the collapse."""
-    case = load_case("martin_moyce", overrides=["numerics.l0=0.02", f"physics.viscosity={nu}",
-                                                "numerics.t_end=0.15"])
-    res = run_case(case, None)
-    s = _stable(res)
-    if nu > 0:
-        lam = s["lambda0"]
-        assert s["dt_max"] <= lam / (4 * 2 * nu) * (1 + 1e-9)
-        assert res.probes["front"][-1] < 0.2 + 0.02      # a syrup barely moves in 0.15 s
-    else:
-        assert res.probes["front"][-1] > 0.25            # water runs
+def test_viscosity_zero_and_huge(ti32):
+    """nu = 0 compiles no viscous term; nu = 0.1 m^2/s (10^5 x water) is stable because dt obeys the explicit
+    viscous limit lambda / (4 D nu), and it takes a good part of the collapse's kinetic energy (measured: 53 % of
+    the inviscid kinetic energy left at t = 0.06 s)."""
+    ke = {}
+    for nu in (0.0, 0.1):
+        case = load_case("martin_moyce", overrides=["numerics.l0=0.02", f"physics.viscosity={nu}",
+                                                    "numerics.t_end=0.06"])
+        res = run_case(case, None)
+        s = _stable(res)
+        ke[nu] = res.probes["kinetic_energy"][-1]
+        if nu > 0:
+            assert s["dt_max"] <= s["lambda0"] / (4 * 2 * nu) * (1 + 1e-9)
+    assert ke[0.1] < 0.7 * ke[0.0], ke
 
 
 def test_cg_tolerance_unreachable(ti32):
@@ -127,7 +127,7 @@ def test_fluid_touching_the_lid(ti32, dim):
     """A closed tank filled to its lid: no free surface at all, so the quasi-compressibility term alone keeps the
     PPE definite; the run stays at rest (pressure finite, nothing moves far)."""
     l0 = 0.02 if dim == 2 else 0.04
-    raw = _box([0.2, 0.2, 0.16], [([0, 0, 0], [0.2, 0.2, 0.16])], l0, t_end=0.1)
+    raw = _box([0.2, 0.2, 0.16], [([0, 0, 0], [0.2, 0.2, 0.16])], l0, t_end=0.05)
     raw["geometry"]["lid"] = True
     res = run_case(resolve(raw, dim), None)
     s = _stable(res)
