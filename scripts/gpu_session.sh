@@ -49,4 +49,10 @@ mini)  # the short form, for a nearly spent device budget (~6 min)
     2>&1 | tail -8 | tee "$out/run-0.02.txt"
   mkdir -p "$out/dambreak3d-0.02/frames"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/dambreak3d-0.02/"
   cp $d/frames/*.png "$out/dambreak3d-0.02/frames/" 2>/dev/null ;;
+micro) # the shortest form (~4 min): CUDA test, one arch comparison at the paper's size, one at l0 = 0.02
+  timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 60 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
+     --out "$out/bench-l0_0.02-f32" 2>&1 | grep -v "^\[Taichi\]"
+  timeout 150 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 10 \
+     --cpu-steps 1 --warmup 1 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
 esac

@@ -96,6 +96,10 @@ def worker(cfg: dict) -> dict:
     # bare CG iterations and one SpMV on the last assembled matrix
     ppe = solver.ppe
     ppe._cg_init()
+    ppe._cg_matvec()        # compile the parallel CG kernels first (a serial-CG run never used them)
+    ppe._cg_update()
+    ppe._cg_direction()
+    ppe._cg_init()
     ti.sync()
     n_it = cfg.get("cg_iters", 50)
     tc = time.perf_counter()
@@ -136,6 +140,7 @@ def worker(cfg: dict) -> dict:
         "steps": K, "warmup_steps": cfg["warmup"], "setup_s": setup, "warmup_s": warm_s,
         "step_ms": step_ms, "phase_ms": phases_ms,
         "cg_iterations_per_step": total_its / max(K, 1), "cg_iteration_ms": cg_iter_ms,
+        "cg_serial": ppe.serial is not None,
         "cg_bare_iteration_ms": bare_iter_ms, "spmv_ms": spmv_ms,
         "particle_steps_per_s": N / (step_ms * 1e-3) if K else None,
         "copy_bandwidth_GBs": bw / 1e9 if bw else None,

@@ -181,13 +181,14 @@ def test_long_still_water(ti32):
     s = _stable(res)
     assert s["steps"] == 20000 and s["excluded_particles"] == 0
     t, p, vol = res.probes["time"], res.probes["P"], res.probes["fluid_volume"]
-    early = (t > 1.0) & (t < 2.0)
+    early = (t > 3.0) & (t < 4.0)      # after the first seconds of lattice settling (p falls ~2 % from t = 1 to 3 s)
     late = t > t[-1] - 1.0
     drift_p = p[late].mean() / p[early].mean() - 1
     drift_v = vol[late].mean() / vol[early].mean() - 1
+    p13 = p[(t > 1.0) & (t < 2.0)].mean() / p[early].mean() - 1
     print(f"\nlong still water: {s['steps']} steps to t = {s['t']:.2f} s; bottom pressure {p[late].mean():.1f} Pa "
           f"(rho g h = 981.0), drift {100 * drift_p:+.3f} %; volume drift {100 * drift_v:+.3f} %; "
-          f"{s['loop_time_s']:.0f} s")
+          f"{s['loop_time_s']:.0f} s; settling from t = 1-2 s to 3-4 s: {100 * p13:+.2f} %")
     assert abs(drift_p) < 0.01 and abs(drift_v) < 0.01
     # only 10 layers deep: the level itself is coarse (measured +3.1 %), the still-water accuracy tests are elsewhere
     assert abs(p[late].mean() / 981.0 - 1) < 0.05
