@@ -1,6 +1,7 @@
 """Numerical stability at the extremes: each ends in a stable run or a clear stop, never silent garbage.  Expected
 behaviours are documented in docs/extremes.md.  Scenes are small so the tier stays fast."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -135,22 +136,28 @@ def test_fluid_touching_the_lid(ti32, dim):
     assert res.probes["kinetic_energy"].max() < 1e-3 * 1000 * G * 0.16 * 0.2 ** (dim - 1) * 0.16
 
 
+def _poison(field: str, k: int, comp: int, value: float):
+    """A coarse 2-D dam break after one step, with fluid particle k's ``field`` component set to ``value``."""
+    case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", "dim2.numerics.l0=0.04"])
+    s = MPSSolver(case)
+    s.step(s.choose_dt(0.0))
+    f = getattr(s.state, field)
+    a = f.to_numpy()
+    i = int(np.nonzero(s.particles.kind == FLUID)[0][k])
+    a[i, comp] = value
+    f.from_numpy(a)
+    return case, s, i
+
+
 def test_nan_stops_with_phase_and_particle(ti32):
     """A non-finite value is never taken for an escaping particle: the step stops within one step, naming the phase
     and a particle where it appeared (to within one neighbourhood: a NaN spreads to every neighbour in the step it
     appears, and the lowest id of the non-finite set is named)."""
-    case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", "dim2.numerics.l0=0.04"])
-    s = MPSSolver(case)
-    s.step(s.choose_dt(0.0))
-    v = s.state.v.to_numpy()
-    i = int(np.nonzero(s.particles.kind == FLUID)[0][17])
-    v[i, 0] = math.nan
-    s.state.v.from_numpy(v)
+    case, s, i = _poison("v", 17, 0, math.nan)
     with pytest.raises(SimulationError) as e:
         for _ in range(3):
             s.step(s.choose_dt(0.0))
     msg = str(e.value)
-    import re
     named = int(re.search(r"particle (\d+)", msg).group(1))
     x = s.particles.x
     assert np.linalg.norm(x[named] - x[i]) <= case.re_lap * case.l0 * 1.5, (named, i)
@@ -159,13 +166,7 @@ def test_nan_stops_with_phase_and_particle(ti32):
 
 
 def test_inf_position_stops(ti32):
-    case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", "dim2.numerics.l0=0.04"])
-    s = MPSSolver(case)
-    s.step(s.choose_dt(0.0))
-    x = s.state.x.to_numpy()
-    i = int(np.nonzero(s.particles.kind == FLUID)[0][5])
-    x[i, 1] = math.inf
-    s.state.x.from_numpy(x)
+    case, s, i = _poison("x", 5, 1, math.inf)
     with pytest.raises(SimulationError, match=f"particle {i} after the update"):
         s.step(s.choose_dt(0.0))
 
