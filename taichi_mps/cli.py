@@ -20,7 +20,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    p = _Parser(prog="python -m taichi_mps", description="GPU-accelerated MPS solver for violent free-surface flows.")
+    p = _Parser(prog="python -m taichi_mps", description="GPU-accelerated MPS solver for violent free-surface flows.",
+                epilog="subcommands: plot RUN_DIR, render RUN_DIR, bench CASE, study CASE "
+                       "(python -m taichi_mps bench --help, ...)")
     p.add_argument("case", nargs="?", help="case name (see --list) or path to a case .toml file")
     p.add_argument("--list", action="store_true", help="list the available cases and exit")
     p.add_argument("--arch", default="auto", choices=["auto", "cpu", "cuda"],
