@@ -206,9 +206,8 @@ def global_metrics(probes: dict) -> dict:
 
 # -- a run folder --------------------------------------------------------------------------------------------------
 def read_probes(run_dir: Path) -> dict:
-    import h5py
-    with h5py.File(Path(run_dir) / "probes.h5", "r") as f:
-        return {k: f[k][...] for k in f.keys()}
+    from .output import read_probes as read_h5
+    return read_h5(Path(run_dir) / "probes.h5")
 
 
 def metrics_for(case, probes: dict) -> dict:
@@ -235,9 +234,7 @@ def metrics_for(case, probes: dict) -> dict:
 def metrics_for_run(run_dir: Path) -> dict:
     from .config import load_case
     run_dir = Path(run_dir)
-    case = load_case(str(run_dir / "case.toml"))
-    m = metrics_for(case, read_probes(run_dir))
-    return m
+    return metrics_for(load_case(str(run_dir / "case.toml")), read_probes(run_dir))
 
 
 def save_metrics(run_dir: Path, metrics: dict) -> Path:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .memory import field_bytes
+from .memory import solver_bytes
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -127,7 +127,7 @@ def worker(cfg: dict) -> dict:
     cg_bytes = N * per_particle + nnz * per_slot
     floor_ms = 1e3 * cg_bytes / bw if bw else math.nan
     spmv_bytes = N * (4 + 4 + 3 * s) + nnz * per_slot
-    fb = field_bytes(solver, solver.state, solver.grid, solver.ppe, solver.ops)
+    fb = solver_bytes(solver)
     render_ms = None
     if cfg.get("render_frames"):
         render_ms = _render_timing(solver, cfg["render_frames"], cfg.get("render_dir"))
@@ -161,7 +161,8 @@ def _render_timing(solver, frames: int, out_dir=None) -> float:
     """Mean time of an off-screen GGUI frame of the current particle set (first frame excluded: it compiles)."""
     import tempfile
 
-    from .render import FrameRenderer, RenderUnavailable, pad3
+    from .output import pad3
+    from .render import FrameRenderer, RenderUnavailable
     try:
         r = FrameRenderer(solver.case, solver.N)
     except RenderUnavailable:

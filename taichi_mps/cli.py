@@ -49,16 +49,17 @@ def build_parser():
 
 
 def _overrides(args) -> list[str]:
+    """--set plus the shorthand options a parser has (--l0, --t-end, --precision, --snapshots) as case overrides."""
     sets = list(args.set)
-    if args.l0 is not None:
+    if getattr(args, "l0", None) is not None:
         if not args.l0 > 0:
             raise CaseError(f"--l0: must be > 0, got {args.l0}")
         sets.append(f"numerics.l0={args.l0!r}")
-    if args.t_end is not None:
+    if getattr(args, "t_end", None) is not None:
         if not args.t_end > 0:
             raise CaseError(f"--t-end: must be > 0, got {args.t_end}")
         sets.append(f"numerics.t_end={args.t_end!r}")
-    if args.precision:
+    if getattr(args, "precision", None):
         sets.append(f'numerics.precision="{args.precision}"')
     if getattr(args, "snapshots", None) is not None:
         if not args.snapshots > 0:
@@ -68,20 +69,12 @@ def _overrides(args) -> list[str]:
     return sets
 
 
-def _resolve_run_dir(args, case) -> Path:
-    if args.out is not None:
-        out = args.out
-        if out.exists() and not out.is_dir():
-            raise CaseError(f"--out {out}: exists and is not a folder")
-        if out.exists() and any(out.iterdir()) and not args.overwrite:
-            raise CaseError(f"--out {out}: folder exists and is not empty; pass --overwrite or choose another folder")
-    else:
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        base = OUTPUT_ROOT / case.name / f"{case.dim}d-l0_{case.l0:g}-{case.precision}-{stamp}"
-        out, k = base, 1
-        while out.exists():
-            k += 1
-            out = base.with_name(f"{base.name}-{k}")
+def prepare_out_dir(out: Path, overwrite: bool) -> Path:
+    """Create ``out`` for writing; an existing non-empty folder needs ``overwrite``; unwritable -> CaseError."""
+    if out.exists() and not out.is_dir():
+        raise CaseError(f"--out {out}: exists and is not a folder")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise CaseError(f"--out {out}: folder exists and is not empty; pass --overwrite or choose another folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -90,6 +83,18 @@ def _resolve_run_dir(args, case) -> Path:
     except OSError as e:
         raise CaseError(f"--out {out}: cannot write there ({e.strerror})") from None
     return out
+
+
+def _resolve_run_dir(args, case) -> Path:
+    if args.out is not None:
+        return prepare_out_dir(args.out, args.overwrite)
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = OUTPUT_ROOT / case.name / f"{case.dim}d-l0_{case.l0:g}-{case.precision}-{stamp}"
+    out, k = base, 1
+    while out.exists():
+        k += 1
+        out = base.with_name(f"{base.name}-{k}")
+    return prepare_out_dir(out, False)
 
 
 def _apply_dim_overrides(raw_sets: list[str], case_name: str, dim) -> list[str]:

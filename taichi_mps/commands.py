@@ -26,38 +26,11 @@ def _csv(kind, conv):
     return parse
 
 
-def _new_dir(out: Path | None, default: Path, overwrite: bool) -> Path:
-    if out is None:
-        out = default
-    if out.exists() and not out.is_dir():
-        raise CaseError(f"--out {out}: exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise CaseError(f"--out {out}: folder exists and is not empty; pass --overwrite or choose another folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / ".write-test").write_text("")
-        (out / ".write-test").unlink()
-    except OSError as e:
-        raise CaseError(f"--out {out}: cannot write there ({e.strerror})") from None
-    return out
-
-
-def _case_overrides(args) -> list[str]:
-    sets = list(getattr(args, "set", []) or [])
-    if getattr(args, "l0", None) is not None:
-        if not args.l0 > 0:
-            raise CaseError(f"--l0: must be > 0, got {args.l0}")
-        sets.append(f"numerics.l0={args.l0!r}")
-    if getattr(args, "precision", None):
-        sets.append(f'numerics.precision="{args.precision}"')
-    return sets
-
-
 # ---------------------------------------------------------------------------------------------------------------------
 def bench(argv) -> int:
     from .arch import _has_cuda_driver
     from .bench import bar_chart, run_configs, speedups, table
-    from .cli import _apply_dim_overrides
+    from .cli import _apply_dim_overrides, _overrides, prepare_out_dir
     p = _Parser(prog="python -m taichi_mps bench",
                 description="Time the same case on each arch and CPU thread count (phases, CG, memory, ceilings).")
     p.add_argument("case")
@@ -92,11 +65,11 @@ def bench(argv) -> int:
     threads = args.cpu_threads or sorted({1, os.cpu_count() or 1})
     if any(t < 1 for t in threads):
         raise CaseError(f"--cpu-threads: counts must be >= 1, got {threads}")
-    sets = _apply_dim_overrides(_case_overrides(args), args.case, args.dim)
+    sets = _apply_dim_overrides(_overrides(args), args.case, args.dim)
     case = load_case(args.case, dim=args.dim, overrides=sets)  # validates now, before any worker starts
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = _new_dir(args.out, Path("output") / "bench" / f"{case.name}-{case.dim}d-l0_{case.l0:g}-{case.precision}-"
-                   f"{stamp}", args.overwrite)
+    out = prepare_out_dir(args.out or Path("output") / "bench" / f"{case.name}-{case.dim}d-l0_{case.l0:g}-"
+                          f"{case.precision}-{stamp}", args.overwrite)
     base = {"case": args.case, "dim": args.dim, "overrides": sets, "warmup": args.warmup, "cg_iters": args.cg_iters,
             "render_frames": args.render_frames, "render_dir": str(out / "frames")}
     configs = []
@@ -178,7 +151,8 @@ def render(argv) -> int:
         raise CaseError(f"{args.run_dir}: no snapshots; run the case with --snapshots DT (or output.snapshot_interval)")
     if args.every < 1:
         raise CaseError(f"--every: must be >= 1, got {args.every}")
-    out = _new_dir(args.out or args.run_dir / "frames", args.run_dir / "frames", args.overwrite)
+    from .cli import prepare_out_dir
+    out = prepare_out_dir(args.out or args.run_dir / "frames", args.overwrite)
     from .arch import ArchError, init_taichi
     try:
         init_taichi(args.arch)

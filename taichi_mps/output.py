@@ -8,6 +8,7 @@ import h5py
 import numpy as np
 
 from .config import dump_toml
+from .geometry import KIND_NAMES
 
 
 def write_case(run_dir: Path, raw: dict):
@@ -85,10 +86,10 @@ def read_probes(path) -> dict:
 
 
 # -- particle snapshots ---------------------------------------------------------------------------------------------
-KIND_CODES = {"fluid": 0, "wall": 1, "ghost": 2}   # = geometry.FLUID, WALL, GHOST
+KIND_CODES = {name: code for code, name in KIND_NAMES.items()}
 
 
-def _pad3(a: np.ndarray) -> np.ndarray:
+def pad3(a: np.ndarray) -> np.ndarray:
     """(N, 2) (x, z) -> (N, 3) (x, 0, z): 2-D runs are written in the x-z plane, z up, as in 3-D."""
     if a.ndim == 2 and a.shape[1] == 2:
         return np.stack([a[:, 0], np.zeros(len(a), a.dtype), a[:, 1]], axis=1)
@@ -139,7 +140,7 @@ class SnapshotWriter:
         for f in ["x"] + self.fields:
             a = np.asarray(arrays[f])[self.sel]
             if f in ("x", "v"):
-                a = _pad3(a).astype(self.dtype)
+                a = pad3(a).astype(self.dtype)
             elif f in ("kind", "surface", "active"):
                 a = a.astype(np.int32)
             else:

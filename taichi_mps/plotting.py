@@ -158,12 +158,9 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
 
 
 def _read_steps(run_dir):
+    from .output import read_probes
     p = Path(run_dir) / "steps.h5"
-    if not p.exists():
-        return None
-    import h5py
-    with h5py.File(p, "r") as f:
-        return {k: f[k][...] for k in f.keys()}
+    return read_probes(p) if p.exists() else None
 
 
 def _save(fig, path, plt):

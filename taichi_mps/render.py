@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-FLUID, WALL, GHOST = 0, 1, 2
+from .geometry import FLUID, WALL
+
 # a perceptually ordered blue -> cyan -> yellow -> red map (anchors of a "turbo"-like scale)
 _ANCHORS = np.array([[0.19, 0.07, 0.23], [0.16, 0.47, 0.91], [0.10, 0.82, 0.76], [0.64, 0.98, 0.24],
                      [0.98, 0.73, 0.21], [0.85, 0.22, 0.05], [0.48, 0.02, 0.01]], dtype=np.float32)
@@ -125,7 +126,6 @@ class FrameRenderer:
 
     def frame(self, path: Path, t: float, x: np.ndarray, kind: np.ndarray, p=None, v=None, active=None) -> float:
         """Draw one frame of (N, 3) positions (z up) and write ``path``; returns the seconds it took."""
-        ti = self.ti
         t0 = time.perf_counter()
         x = np.asarray(x, np.float32)
         ok = np.ones(len(x), bool) if active is None else np.asarray(active).astype(bool)
@@ -182,8 +182,3 @@ class FrameRenderer:
         self.frame_times.append(dt)
         return dt
 
-
-def pad3(a: np.ndarray) -> np.ndarray:
-    if a.shape[1] == 2:
-        return np.stack([a[:, 0], np.zeros(len(a), a.dtype), a[:, 1]], axis=1)
-    return a

@@ -17,7 +17,7 @@ import numpy as np
 from . import checkpoint as ckpt
 from .config import Case
 from .memory import solver_bytes
-from .output import ProbeWriter, SnapshotWriter, write_case, write_json_atomic
+from .output import ProbeWriter, SnapshotWriter, pad3, write_case, write_json_atomic
 from .pressure import NeighbourOverflow
 from .probes import ProbeSet
 from .solver import MPSSolver, SimulationError
@@ -135,7 +135,6 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
                 while drv["next_snapshot"] <= solver.t + eps:
                     drv["next_snapshot"] += case.snapshot_interval
             if want_frame:
-                from .render import pad3
                 renderer.frame(run_dir / "frames" / f"{drv['frames']:06d}.png", solver.t, pad3(a["x"]), a["kind"],
                                p=a["p"], v=a["v"], active=a["active"])
                 drv["frames"] += 1
@@ -156,11 +155,11 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
     eps = 1e-9 * max(t_end, 1.0)
 
     def write_summary(status_, message_):
-        if run_dir is None:
-            return None
+        """The summary as it stands; written to summary.json when there is a run folder."""
         s = make_summary(case, solver, arch, status_, message_, t_end, wall0, setup_s, loop0, first_step_s,
                          steps_here, cg_its, cg_res, cg_conv, dts, courants, drv, renderer, render_note, snaps)
-        write_json_atomic(run_dir / "summary.json", s)
+        if run_dir is not None:
+            write_json_atomic(run_dir / "summary.json", s)
         return s
 
     write_summary("running", "run in progress, or killed before it finished")
@@ -213,10 +212,7 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
         for w in (writer, steps_writer):
             if w:
                 w.close()
-    summary = make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loop0, first_step_s,
-                           steps_here, cg_its, cg_res, cg_conv, dts, courants, drv, renderer, render_note, snaps)
-    if run_dir is not None:
-        write_json_atomic(run_dir / "summary.json", summary)
+    summary = write_summary(status, message)
     return RunResult(status=status, summary=summary, run_dir=run_dir,
                      probes={k: np.asarray(v) for k, v in series.items()})
 
@@ -226,6 +222,7 @@ def make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loo
     now = time.perf_counter()
     loop = now - loop0
     counts = solver.counts()
+    nbytes = solver_bytes(solver)
     s = {
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
         "host": platform.node(), "processor": platform.processor() or platform.machine(),
@@ -243,7 +240,7 @@ def make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loo
         "dt_min": float(np.min(dts)) if dts else 0.0, "dt_max": float(np.max(dts)) if dts else 0.0,
         "max_courant": float(np.max(courants)) if courants else 0.0,
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,
-        "field_bytes": solver_bytes(solver), "field_bytes_per_particle": solver_bytes(solver) / max(solver.N, 1),
+        "field_bytes": nbytes, "field_bytes_per_particle": nbytes / max(solver.N, 1),
         "snapshots": len(snaps.frames) if snaps is not None else 0,
         "frames": drv["frames"],
     }

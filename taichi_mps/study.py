@@ -21,7 +21,6 @@ import importlib
 import itertools
 import json
 import math
-import os
 import subprocess
 import sys
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor

@@ -31,7 +31,7 @@ def _stable(res):
 def test_gamma_at_both_ends(ti32, gamma):
     """gamma = 0: pure divergence source; gamma = 1: pure PND source (eq. 8).  Both stay stable in a dam break."""
     case = load_case("dambreak", dim=2, overrides=["numerics.l0=0.04", f"numerics.gamma={gamma}",
-                                                   f"dim2.numerics.l0=0.04", "numerics.t_end=0.15"])
+                                                   "dim2.numerics.l0=0.04", "numerics.t_end=0.15"])
     s = _stable(run_case(case, None))
     assert s["excluded_particles"] == 0 and s["cg_unconverged"] == 0
 
