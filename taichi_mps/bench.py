@@ -119,14 +119,16 @@ def worker(cfg: dict) -> dict:
     # copy bandwidth of this device, and the CG iteration's bandwidth floor
     bw = _copy_bandwidth(arch, solver.real)
     s = 8 if case.precision == "f64" else 4
-    # per particle (every kernel loops over all N and reads unknown[i]): matvec reads unknown, cnt, diag, d, writes q;
-    # update reads unknown, p, d, r, q, inv_diag, writes p, r, z; direction reads unknown, z, d, writes d.
-    per_particle = (4 + 4 + 3 * s) + (4 + 7 * s) + (4 + 3 * s)
+    # per PPE row (fluid and wall particles; every kernel loops over the rows and reads unknown[i]): matvec reads
+    # unknown, cnt, diag, d, writes q; update reads unknown, p, d, r, q, diag, writes p, r; direction reads unknown,
+    # r, diag, d, writes d (z = r / diag is never stored).
+    per_row = (4 + 4 + 3 * s) + (4 + 7 * s) + (4 + 4 * s)
     # matvec over the unknown rows' stored slots: column index + value, and the gathered d_j
     per_slot = 4 + s + s
-    cg_bytes = N * per_particle + nnz * per_slot
+    R = ppe.rows
+    cg_bytes = R * per_row + nnz * per_slot
     floor_ms = 1e3 * cg_bytes / bw if bw else math.nan
-    spmv_bytes = N * (4 + 4 + 3 * s) + nnz * per_slot
+    spmv_bytes = R * (4 + 4 + 3 * s) + nnz * per_slot
     fb = solver_bytes(solver)
     render_ms = None
     if cfg.get("render_frames"):
@@ -136,7 +138,8 @@ def worker(cfg: dict) -> dict:
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
         "threads": cfg.get("threads") if arch == "cpu" else None,
         "device": gpu_name if arch == "cuda" else _cpu_name(),
-        "particles": solver.counts(), "N": N, "unknowns": n_unknown, "ppe_nonzeros_offdiag": nnz,
+        "particles": solver.counts(), "N": N, "unknowns": n_unknown, "ppe_rows": ppe.rows,
+        "ppe_nonzeros_offdiag": nnz, "ppe_row_max": int(ppe.max_row[None]), "ppe_row_slots": ppe.K,
         "steps": K, "warmup_steps": cfg["warmup"], "setup_s": setup, "warmup_s": warm_s,
         "step_ms": step_ms, "phase_ms": phases_ms,
         "cg_iterations_per_step": total_its / max(K, 1), "cg_iteration_ms": cg_iter_ms,

@@ -23,10 +23,10 @@ class SerialCG:
             bb = ti.cast(0.0, ti.f64)
             rz = ti.cast(0.0, ti.f64)
             rr = ti.cast(0.0, ti.f64)
-            for i in range(self.ppe.N):
+            for i in range(self.ppe.rows):
                 if self.ppe.unknown[i]:
                     ri = self.ppe.b[i] - self.ppe._apply(i, self.ppe.s.p)
-                    zi = ri * self.ppe.inv_diag[i]
+                    zi = self.ppe.precondition(i, ri)
                     self.ppe.r[i] = ri
                     self.ppe.d[i] = zi
                     bb += ti.cast(self.ppe.b[i], ti.f64) ** 2
@@ -38,13 +38,13 @@ class SerialCG:
                     self.ppe.q[i] = 0.0
             it = 0
             if bb == 0.0:
-                for i in range(self.ppe.N):
+                for i in range(self.ppe.rows):
                     if self.ppe.unknown[i]:
                         self.ppe.s.p[i] = 0.0
             else:
                 while rr > tol2 * bb and it < max_iter:
                     pq = ti.cast(0.0, ti.f64)
-                    for i in range(self.ppe.N):
+                    for i in range(self.ppe.rows):
                         if self.ppe.unknown[i]:
                             qi = self.ppe._apply(i, self.ppe.d)
                             self.ppe.q[i] = qi
@@ -55,13 +55,12 @@ class SerialCG:
                     a = ti.cast(al, self.ppe.s.real)
                     rz_new = ti.cast(0.0, ti.f64)
                     rr = 0.0
-                    for i in range(self.ppe.N):
+                    for i in range(self.ppe.rows):
                         if self.ppe.unknown[i]:
                             self.ppe.s.p[i] += a * self.ppe.d[i]
                             ri = self.ppe.r[i] - a * self.ppe.q[i]
-                            zi = ri * self.ppe.inv_diag[i]
+                            zi = self.ppe.precondition(i, ri)
                             self.ppe.r[i] = ri
-                            self.ppe.z[i] = zi
                             rz_new += ti.cast(ri, ti.f64) * zi
                             rr += ti.cast(ri, ti.f64) ** 2
                     bt = ti.cast(0.0, ti.f64)
@@ -69,9 +68,9 @@ class SerialCG:
                         bt = rz_new / rz
                     rz = rz_new
                     b = ti.cast(bt, self.ppe.s.real)
-                    for i in range(self.ppe.N):
+                    for i in range(self.ppe.rows):
                         if self.ppe.unknown[i]:
-                            self.ppe.d[i] = self.ppe.z[i] + b * self.ppe.d[i]
+                            self.ppe.d[i] = self.ppe.precondition(i, self.ppe.r[i]) + b * self.ppe.d[i]
                     it += 1
                     if not (rr < 1e300):   # non-finite: stop, the caller reports it
                         break

@@ -56,6 +56,9 @@ def restore(solver, arrays: dict, meta: dict):
     if meta["N"] != solver.N or meta["dim"] != solver.dim or meta["precision"] != solver.case.precision:
         raise CaseError(f"checkpoint does not match the case: {meta['N']} particles, {meta['dim']}-D, "
                         f"{meta['precision']} vs {solver.N}, {solver.dim}-D, {solver.case.precision}")
+    if "kind" in arrays and not np.array_equal(arrays["kind"], solver.state.kind_np):
+        raise CaseError("checkpoint does not match the case: its particles are in another order (written by an "
+                        "older taichi_mps?); start the run again")
     s = solver.state
     for f in s.registry:
         getattr(s, f.name).from_numpy(arrays[f.name])

@@ -70,7 +70,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "compressibility": ("float", 1.0e-9, _NONNEG),  # quasi-compressibility (1/Pa) added to the PPE diagonal
         "clamp_negative_pressure": ("bool", True, None),
         "gradient": (("pmin", "sum"), "pmin", None),      # pressure-gradient model (sum = paper eq. 4)
-        "surface_pressure": (("zero", "extrapolated"), "extrapolated", None),  # Dirichlet value on surface particles
+        # Dirichlet value on surface particles; auto = zero in 2-D, extrapolated in 3-D (docs/method.md)
+        "surface_pressure": (("auto", "zero", "extrapolated"), "auto", None),
         "collision_distance": ("float", 0.8, _NONNEG),  # / l0; approaching pairs closer than this collide (0 = off)
         "restitution": ("float", 0.2, _UNIT),            # coefficient of restitution of the collision model  # use max(p, 0) in the gradient (suppresses tensile clumping)
         "cg_tol": ("float", 1.0e-6, _POS),        # relative residual |r| / |b|
@@ -120,6 +121,9 @@ PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
 }
 
 AUTO_RE = {2: 3.1, 3: 2.1}  # default effective radii / l0 by dimension
+# default surface pressure by dimension: measured, 2-D still water and sloshing probes read high by about rho g l0/2
+# with the extrapolation and within 3-5 % with p = 0; in 3-D the extrapolation removes a -6 % deficit (docs/method.md)
+AUTO_SURFACE_PRESSURE = {2: "zero", 3: "extrapolated"}
 
 TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
             "reference": ("str", "", None)}
@@ -390,6 +394,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     auto_re = AUTO_RE[dim]
     nu["re_pnd"] = nu["re_pnd"] or auto_re
     nu["re_lap"] = nu["re_lap"] or auto_re
+    if nu["surface_pressure"] == "auto":
+        nu["surface_pressure"] = AUTO_SURFACE_PRESSURE[dim]
     if g["ghost_layers"] == -1:
         g["ghost_layers"] = max(1, math.ceil(nu["re_pnd"] - 1e-9) - 1)
     elif g["ghost_layers"] < 0:

@@ -90,12 +90,17 @@ def obstacle_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_particles(case: Case) -> ParticleSet:
-    """All particles of the scene, fluid first, then tank walls/ghosts, then obstacles."""
+    """All particles of the scene ordered by kind: fluid, then wall (tank, then obstacles), then ghost.
+
+    The order is an invariant the solver relies on: the PPE's rows are the first ``fluid + wall`` particles, so its
+    matrix and CG vectors are not allocated for the ghosts (a third of a 3-D scene)."""
     xf = fluid_particles(case)
     xw, kw = tank_particles(case)
     xo, ko = obstacle_particles(case)
     x = np.concatenate([xf, xw, xo])
     kind = np.concatenate([np.full(len(xf), FLUID), kw, ko]).astype(np.int32)
+    order = np.argsort(kind, kind="stable")
+    x, kind = x[order], kind[order]
     layers = 1 + case.ghost_layers
     pad = (layers + 1) * case.l0
     lo = np.full(case.dim, -pad)

@@ -11,11 +11,13 @@ out of the sums (a zero-flux wall).  Dividing by -c gives the symmetric positive
     A_ii = sum_{j unknown or surface} W_ij + rho alpha / (c dt^2),   A_ij = -W_ij (j unknown),   b_i = -RHS_i / c
 
 where alpha is a small quasi-compressibility (Tanaka & Masunaga 2010, the paper's ref. [13]) that keeps A definite
-for a fluid region cut off from every surface particle.  A is stored row-wise in slot-major fields ``(K, N)`` (the
-column index and weight of slot k of every row are contiguous in memory), assembled once per step.
+for a fluid region cut off from every surface particle.  A is stored row-wise in slot-major fields ``(K, R)`` (the
+column index and weight of slot k of every row are contiguous in memory), assembled once per step.  Its R rows are
+the fluid and wall particles, which ``geometry.build_particles`` puts before the ghosts: the matrix and the CG
+vectors are not allocated for ghost particles, which are never unknowns.
 
-CG: Jacobi preconditioner, warm start from the last pressure, relative tolerance |r| <= tol |b|, work fields
-allocated once, alpha/beta/residual kept in 0-D device fields (dot products accumulated in f64), residual read by
+CG: Jacobi preconditioner (z = r / diag, formed where it is used, never stored), warm start from the last pressure,
+relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot products accumulated in f64), residual read by
 the host only every ``check_every`` iterations.  Non-unknown entries of every CG vector stay 0, so the iteration acts
 on the unknowns' subspace only.
 """
@@ -23,6 +25,7 @@ on the unknowns' subspace only.
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
 
 from .geometry import GHOST
@@ -35,40 +38,50 @@ class SolveStats:
     residual: float
     converged: bool
     unknowns: int
+    max_row: int = 0      # off-diagonal entries of the fullest row (slots it needs)
 
 
 class NeighbourOverflow(RuntimeError):
     pass
 
 
+def ppe_rows(kind) -> int:
+    """Number of PPE rows: the fluid and wall particles, which must all come before the ghosts."""
+    rows = int(np.count_nonzero(kind != GHOST))
+    if np.any(kind[:rows] == GHOST):
+        raise ValueError("particles must be ordered fluid, wall, ghost (geometry.build_particles does this)")
+    return rows
+
+
 @ti.data_oriented
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
-                 slots: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False,
+                 slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False,
                  serial: bool = False):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
+        self.rows = rows = ppe_rows(state.kind_np)
+        R = max(rows, 1)
         self.rho = density
         self.g = gravity
         self.gamma = gamma
         self.alpha_c = compressibility
         self.K = int(slots)
+        self.K_lattice = int(lattice_neighbours)
         self.tol = tol
         self.max_iter = max_iter
         self.check_every = max(1, check_every)
-        self.unknown = ti.field(ti.i32, shape=N)
-        self.b = ti.field(real, shape=N)
-        self.r = ti.field(real, shape=N)
-        self.z = ti.field(real, shape=N)
-        self.d = ti.field(real, shape=N)
-        self.q = ti.field(real, shape=N)
-        self.diag = ti.field(real, shape=N)
-        self.inv_diag = ti.field(real, shape=N)
-        self.cnt = ti.field(ti.i32, shape=N)
-        self.col = ti.field(ti.i32, shape=(self.K, N))   # slot-major: consecutive rows of one slot are adjacent
-        self.val = ti.field(real, shape=(self.K, N))
-        self.overflow = ti.field(ti.i32, shape=())
+        self.unknown = ti.field(ti.i32, shape=R)
+        self.b = ti.field(real, shape=R)
+        self.r = ti.field(real, shape=R)
+        self.d = ti.field(real, shape=R)
+        self.q = ti.field(real, shape=R)
+        self.diag = ti.field(real, shape=R)
+        self.cnt = ti.field(ti.i32, shape=R)
+        self.col = ti.field(ti.i32, shape=(self.K, R))   # slot-major: consecutive rows of one slot are adjacent
+        self.val = ti.field(real, shape=(self.K, R))
+        self.max_row = ti.field(ti.i32, shape=())        # fullest row of the last assembly (needed slots)
         self.n_unknown = ti.field(ti.i32, shape=())
         self.moving_tank = bool(moving_tank)
         self.tank_acc = ti.Vector.field(state.dim, real, shape=()) if moving_tank else None  # its acceleration
@@ -86,16 +99,14 @@ class PressureSolver:
         unknown, else return W_ij p_j, the known Dirichlet value moved to the right-hand side."""
         w = weight(r, self.ops.re_lap)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
-        if w > 0 and self.s.kind[j] != GHOST:
+        if w > 0 and j < self.rows:      # j is fluid or wall (ghosts come after the rows)
             out[0] = w
             if self.unknown[j]:
                 k = self.cnt[i]
-                if k < self.K:
+                if k < self.K:               # a fuller row is reported by max_row > K after the assembly
                     self.col[k, i] = j
                     self.val[k, i] = -w
-                    self.cnt[i] = k + 1
-                else:
-                    ti.atomic_add(self.overflow[None], 1)
+                self.cnt[i] = k + 1
             else:
                 out[1] = w * self.s.p[j]
         return out
@@ -104,13 +115,12 @@ class PressureSolver:
     def assemble(self, dt: float):
         """Source term b (eq. 8) and matrix rows of A for every unknown; zero everywhere else.  The Dirichlet values
         of surface particles (0, or the extrapolated surface pressure) must already be in ``state.p``."""
-        self.overflow[None] = 0
+        self.max_row[None] = 0
         self.n_unknown[None] = 0
         for i in self.b:
             self.cnt[i] = 0
             self.b[i] = 0.0
             self.diag[i] = 1.0
-            self.inv_diag[i] = 0.0
             if self.unknown[i]:
                 ti.atomic_add(self.n_unknown[None], 1)
                 div = self.ops.c_grad * self.grid.for_each_neighbour(i, self.s.x, self.ops.div_v_term, 0.0)
@@ -121,7 +131,17 @@ class PressureSolver:
                 self.b[i] = -rhs / self.ops.c_lap + row[1]
                 diag = row[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
                 self.diag[i] = diag
-                self.inv_diag[i] = 1.0 / diag if diag > 0 else 0.0
+                n = self.cnt[i]
+                ti.atomic_max(self.max_row[None], n)
+                self.cnt[i] = ti.min(n, self.K)
+
+    @ti.func
+    def precondition(self, i, ri):
+        """z_i = r_i / A_ii (Jacobi); 0 for an empty row."""
+        zi = ti.cast(0.0, self.s.real)
+        if self.diag[i] > 0:
+            zi = ri / self.diag[i]
+        return zi
 
     @ti.func
     def _apply(self, i, vec: ti.template()):
@@ -140,16 +160,14 @@ class PressureSolver:
         for i in self.b:
             if self.unknown[i]:
                 ri = self.b[i] - self._apply(i, self.s.p)
-                zi = ri * self.inv_diag[i]
+                zi = self.precondition(i, ri)
                 self.r[i] = ri
-                self.z[i] = zi
                 self.d[i] = zi
                 self.bb[None] += ti.cast(self.b[i], ti.f64) ** 2
                 self.rz_new[None] += ti.cast(ri, ti.f64) * zi
                 self.rr[None] += ti.cast(ri, ti.f64) ** 2
             else:
                 self.r[i] = 0.0
-                self.z[i] = 0.0
                 self.d[i] = 0.0
                 self.q[i] = 0.0
 
@@ -176,9 +194,8 @@ class PressureSolver:
                 al = ti.cast(self.alpha[None], self.s.real)
                 self.s.p[i] += al * self.d[i]
                 ri = self.r[i] - al * self.q[i]
-                zi = ri * self.inv_diag[i]
+                zi = self.precondition(i, ri)
                 self.r[i] = ri
-                self.z[i] = zi
                 self.rz_new[None] += ti.cast(ri, ti.f64) * zi
                 self.rr[None] += ti.cast(ri, ti.f64) ** 2
 
@@ -190,7 +207,7 @@ class PressureSolver:
         self.beta[None] = bt
         for i in self.d:
             if self.unknown[i]:
-                self.d[i] = self.z[i] + ti.cast(self.beta[None], self.s.real) * self.d[i]
+                self.d[i] = self.precondition(i, self.r[i]) + ti.cast(self.beta[None], self.s.real) * self.d[i]
 
     @ti.kernel
     def _zero_unknowns(self):
@@ -234,7 +251,7 @@ class PressureSolver:
         """Hydrostatically corrected pressure of a fluid/wall neighbour, weighted by W(r; re_pnd)."""
         w = weight(r, self.ops.re_pnd)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
-        if w > 0 and self.s.kind[j] != GHOST:
+        if w > 0 and j < self.rows:      # a fluid or wall neighbour
             pj = self.s.p[j]  # a surface neighbour carries its Dirichlet value, with no hydrostatic shift
             if self.unknown[j]:
                 # p_i = p_j + rho (g - a_tank) . (x_i - x_j), with x_ij = x_j - x_i and g = (0, .., -g)
@@ -248,8 +265,9 @@ class PressureSolver:
     def interpolate_ghosts(self):
         """Ghost pressure: W-weighted mean of fluid/wall neighbour pressures, shifted hydrostatically (with the tank's
         acceleration for a moving tank), clamped >= 0."""
-        for i in self.b:
-            if self.s.kind[i] == GHOST and self.s.active[i]:
+        for g in range(self.N - self.rows):
+            i = self.rows + g             # the ghosts follow the PPE rows
+            if self.s.active[i]:
                 acc = self.grid.for_each_neighbour(i, self.s.x, self._ghost_term, ti.Vector([0.0, 0.0], dt=self.s.real))
                 pg = 0.0
                 if acc[1] > 0:
@@ -260,10 +278,13 @@ class PressureSolver:
         if tank_acc is not None:
             self.tank_acc[None] = list(tank_acc)
         self.assemble(dt)
-        if self.overflow[None] > 0:
+        fullest = int(self.max_row[None])
+        if fullest > self.K:
             raise NeighbourOverflow(
-                f"PPE row capacity exceeded ({self.overflow[None]} neighbours dropped, {self.K} slots per row): "
-                "particles are over-compressed; reduce numerics.dt or raise numerics.neighbour_capacity")
+                f"PPE row capacity exceeded: a row needs {fullest} of {self.K} slots (numerics.neighbour_capacity "
+                f"x {self.K_lattice} lattice neighbours); particles are over-compressed: reduce numerics.dt or raise "
+                "numerics.neighbour_capacity")
         stats = self.cg()
+        stats.max_row = fullest
         self.interpolate_ghosts()
         return stats

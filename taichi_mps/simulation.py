@@ -183,6 +183,7 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
             if steps_here == 1:
                 first_step_s = time.perf_counter() - ts
             drv["vmax"] = info.max_speed
+            drv["ppe_row_max"] = max(drv.get("ppe_row_max", 0), info.cg.max_row)
             cg_its.append(info.cg.iterations)
             cg_res.append(info.cg.residual)
             cg_conv.append(float(info.cg.converged))
@@ -240,6 +241,8 @@ def make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loo
         "dt_min": float(np.min(dts)) if dts else 0.0, "dt_max": float(np.max(dts)) if dts else 0.0,
         "max_courant": float(np.max(courants)) if courants else 0.0,
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,
+        # the fullest PPE row of the run against the slots allocated per row (numerics.neighbour_capacity)
+        "ppe_row_max": int(drv.get("ppe_row_max", 0)), "ppe_row_slots": solver.ppe.K,
         "field_bytes": nbytes, "field_bytes_per_particle": nbytes / max(solver.N, 1),
         "snapshots": len(snaps.frames) if snaps is not None else 0,
         "frames": drv["frames"],

@@ -93,7 +93,7 @@ class MPSSolver:
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
-                                  case.compressibility, slots, case.cg_tol, case.cg_max_iter, check,
+                                  case.compressibility, slots, self.lat_lap.neighbours, case.cg_tol, case.cg_max_iter, check,
                                   moving_tank=case.motion is not None,
                                   serial=(not arch_is_gpu) and self.N <= case.cg_serial_below)
         g = [0.0] * self.dim
@@ -219,7 +219,8 @@ class MPSSolver:
                     if s == 1 and self.state.kind[i] == FLUID and fn > 0:
                         ps = ti.max(0.0, self.case.density * 0.5 * self.case.l0 * self.state.ap[i].dot(F / fn))
             self.state.surface[i] = s
-            self.ppe.unknown[i] = unknown
+            if i < self.ppe.rows:  # the PPE's rows are the fluid and wall particles (ghosts come after them)
+                self.ppe.unknown[i] = unknown
             if unknown == 0 and self.state.kind[i] != GHOST:
                 self.state.p[i] = ps  # Dirichlet value of surface (and excluded) particles
 

@@ -111,7 +111,7 @@ def test_martin_moyce_front(ti32):
     res = martin_moyce_run()
     assert res.status == "ok" and res.summary["excluded_particles"] == 0
     err, T, Zref, Z = front_error(res.probes["time"], res.probes["front"])
-    # measured 11.9 % at l0 = a/40 (see README): the simulated front leads the experiment, as the original MPS of
+    # measured 12.4 % at l0 = a/40 (see README): the simulated front leads the experiment, as the original MPS of
     # Koshizuka & Oka (1996) did; the issue's 10 % goal is checked separately below and is not yet met.
     assert err < 0.15, err
     # the front accelerates and moves monotonically
@@ -120,7 +120,7 @@ def test_martin_moyce_front(ti32):
 
 @pytest.mark.slow
 def test_martin_moyce_matches_original_mps(ti32):
-    """Koshizuka & Oka's (1996) own MPS front (numerical reference): measured 2.5 % mean deviation."""
+    """Koshizuka & Oka's (1996) own MPS front (numerical reference): measured 1.9 % mean deviation."""
     from physics_util import DATA
     res = martin_moyce_run()
     d = np.loadtxt(DATA / "martin_moyce_1952_surge_front" / "pysph_koshizuka_oka1996_MPS_numerical.dat")
@@ -131,7 +131,7 @@ def test_martin_moyce_matches_original_mps(ti32):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 11.9 % measured", strict=False)
+@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 12.4 % measured", strict=False)
 def test_martin_moyce_front_goal(ti32):
     res = martin_moyce_run()
     err, *_ = front_error(res.probes["time"], res.probes["front"])
@@ -156,7 +156,7 @@ def test_dambreak_3d_default_impact(ti32):
 @pytest.mark.slow
 def test_dambreak_2d_default_impact(ti32):
     """The 2-D form (Buchner 2002 geometry) runs its default to the end; P1 rises after the front reaches the wall.
-    Measured: first impact at t* = 2.82 (experiment 2.48), plateau p* 0.34 over t* 3.0-5.5 (README)."""
+    Measured: first impact at t* = 2.80 (experiment 2.48), plateau p* 0.34 over t* 3.0-5.5 (README)."""
     case = load_case("dambreak", dim=2)
     res = run_case(case, None, t_end=1.42)  # t* = 5.75, past the comparison window
     s = res.summary
@@ -179,11 +179,13 @@ def test_dambreak_2d_default_impact(ti32):
 
 @pytest.mark.slow
 def test_sloshing_2d_static_probes(ti32):
-    """Before the motion starts the wall probes read rho g (0.144 - z).  Measured: P1 +3.8 % (goal 5 %); P2, three
-    spacings below the still surface, reads +11.8 % and is not asserted yet (issue #3)."""
+    """Before the motion starts the wall probes read rho g (0.144 - z) within 5 % (issue #3).  Measured with the 2-D
+    default p = 0 on the surface: P1 -4.4 %, P2 -2.9 % (with the extrapolated surface pressure: +3.8 %, +11.8 %)."""
     case = load_case("sloshing", dim=2, overrides=["motion.start=10.0", "numerics.t_end=0.8"])
     res = run_case(case, None)
     assert res.status == "ok"
     t = res.probes["time"]
-    p1 = res.probes["P1"][t > 0.4].mean()
-    assert abs(p1 / (RHO * G * 0.044) - 1) < 0.05, p1
+    assert case.surface_pressure == "zero"
+    for name, z in (("P1", 0.10), ("P2", 0.12)):
+        p = res.probes[name][t > 0.4].mean()
+        assert abs(p / (RHO * G * (0.144 - z)) - 1) < 0.05, (name, p)

@@ -37,7 +37,8 @@ def test_no_pressure_probe_no_pressure_kernel(ti32):
 
 
 def test_memory_grows_with_the_scene(ti32):
-    """Field memory is proportional to the particle count (no fixed maximum), and 2-D costs less per particle."""
+    """Field memory is proportional to the particle count (no fixed maximum); the PPE's matrix and CG vectors cover
+    the fluid and wall particles only, never the ghosts."""
     sizes = {}
     for l0 in (0.04, 0.02):
         s = MPSSolver(load_case("hydrostatic", dim=2, overrides=[f"numerics.l0={l0}"]))
@@ -48,7 +49,15 @@ def test_memory_grows_with_the_scene(ti32):
     assert 0.8 < (b2 / n2) / (b1 / n1) < 1.25
     assert 2.5 < c2 / c1 < 5                                        # the grid follows the scene's box (h = re)
     s3 = MPSSolver(load_case("hydrostatic", dim=3, overrides=["dim3.numerics.l0=0.05"]))
-    assert solver_bytes(s3) / s3.N > b2 / n2
+    assert s3.state.x.n == 3
+    for s in (s3, MPSSolver(load_case("dambreak", dim=2))):
+        c = s.counts()
+        assert s.ppe.rows == c["fluid"] + c["wall"] and c["ghost"] > 0
+        for f in (s.ppe.b, s.ppe.r, s.ppe.d, s.ppe.q, s.ppe.diag, s.ppe.cnt, s.ppe.unknown):
+            assert f.shape == (s.ppe.rows,)
+        assert s.ppe.col.shape == s.ppe.val.shape == (s.ppe.K, s.ppe.rows)
+        kind = s.particles.kind                                     # fluid, then wall, then ghost
+        assert np.all(np.diff(kind) >= 0)
 
 
 def test_open_top_has_no_lid_layers(ti32):
