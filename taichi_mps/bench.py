@@ -120,11 +120,11 @@ def worker(cfg: dict) -> dict:
     bw = _copy_bandwidth(arch, solver.real)
     s = 8 if case.precision == "f64" else 4
     # per PPE row (fluid and wall particles; every kernel loops over the rows and reads unknown[i]): matvec reads
-    # unknown, cnt, diag, d, writes q; update reads unknown, p, d, r, q, diag, writes p, r; direction reads unknown,
+    # unknown, cnt, diag, d, writes q (the init, once per solve, reads b from r); update reads unknown, p, d, r, q, diag, writes p, r; direction reads unknown,
     # r, diag, d, writes d (z = r / diag is never stored).
     per_row = (4 + 4 + 3 * s) + (4 + 7 * s) + (4 + 4 * s)
-    # matvec over the unknown rows' stored slots: column index + value, and the gathered d_j
-    per_slot = 4 + s + s
+    # matvec over the unknown rows' stored slots: column index + value (f16: 2 B), and the gathered d_j
+    per_slot = 4 + (2 if case.matrix_precision == "f16" else s) + s
     R = ppe.rows
     cg_bytes = R * per_row + nnz * per_slot
     floor_ms = 1e3 * cg_bytes / bw if bw else math.nan
@@ -280,7 +280,8 @@ def table(results) -> str:
         r0 = ok[0]
         lines.append(f"case {r0['case']} {r0['dim']}-D, l0 = {r0['l0']:g} m, {r0['precision']}, N = {r0['N']:,} "
                      f"particles ({r0['particles']['fluid']:,} fluid), {r0['steps']} steps after "
-                     f"{r0['warmup_steps']} warm-up")
+                     f"{r0['warmup_steps']} warm-up; PPE {r0['ppe_rows']:,} rows (fluid + wall), fullest row "
+                     f"{r0['ppe_row_max']} of {r0['ppe_row_slots']} slots")
     head = ["config", "ms/step"] + [PHASE_SHORT[p] for p in PHASE_SHORT] + [
         "CG it/step", "ms/CG it", "bare it", "floor", "it/floor", "Mpart-steps/s", "B/particle", "speedup"]
     lines.append("| " + " | ".join(head) + " |")

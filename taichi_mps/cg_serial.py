@@ -25,11 +25,12 @@ class SerialCG:
             rr = ti.cast(0.0, ti.f64)
             for i in range(self.ppe.rows):
                 if self.ppe.unknown[i]:
-                    ri = self.ppe.b[i] - self.ppe._apply(i, self.ppe.s.p)
+                    bi = self.ppe.r[i]                      # the assembly leaves b in r
+                    ri = bi - self.ppe._apply(i, self.ppe.s.p)
                     zi = self.ppe.precondition(i, ri)
                     self.ppe.r[i] = ri
                     self.ppe.d[i] = zi
-                    bb += ti.cast(self.ppe.b[i], ti.f64) ** 2
+                    bb += ti.cast(bi, ti.f64) ** 2
                     rz += ti.cast(ri, ti.f64) * zi
                     rr += ti.cast(ri, ti.f64) ** 2
                 else:

@@ -82,6 +82,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "precision": (("f32", "f64"), "f32", None),
         "t_end": ("float", 1.0, _POS),
         "neighbour_capacity": ("float", 1.8, _POS),  # PPE row slots = capacity x lattice neighbour count
+        # storage of the PPE's off-diagonal weights: the solver's precision, or f16 (2 B a slot, -25 % memory)
+        "matrix_precision": (("real", "f16"), "real", None),
     },
     "output": {
         "probe_interval": ("float", 0.005, _POS),  # s of simulated time between probe samples
@@ -190,6 +192,7 @@ class Case:
     precision: str
     t_end: float
     neighbour_capacity: float
+    matrix_precision: str
     probe_interval: float
     snapshot_interval: float
     snapshot_fields: tuple

@@ -57,7 +57,7 @@ def ppe_rows(kind) -> int:
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
                  slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False,
-                 serial: bool = False):
+                 serial: bool = False, matrix_precision: str = "real"):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -73,14 +73,14 @@ class PressureSolver:
         self.max_iter = max_iter
         self.check_every = max(1, check_every)
         self.unknown = ti.field(ti.i32, shape=R)
-        self.b = ti.field(real, shape=R)
-        self.r = ti.field(real, shape=R)
+        self.r = ti.field(real, shape=R)                 # right-hand side b after assembly, then the residual
         self.d = ti.field(real, shape=R)
         self.q = ti.field(real, shape=R)
         self.diag = ti.field(real, shape=R)
         self.cnt = ti.field(ti.i32, shape=R)
         self.col = ti.field(ti.i32, shape=(self.K, R))   # slot-major: consecutive rows of one slot are adjacent
-        self.val = ti.field(real, shape=(self.K, R))
+        self.vtype = ti.f16 if matrix_precision == "f16" else real
+        self.val = ti.field(self.vtype, shape=(self.K, R))
         self.max_row = ti.field(ti.i32, shape=())        # fullest row of the last assembly (needed slots)
         self.n_unknown = ti.field(ti.i32, shape=())
         self.moving_tank = bool(moving_tank)
@@ -100,14 +100,18 @@ class PressureSolver:
         w = weight(r, self.ops.re_lap)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
         if w > 0 and j < self.rows:      # j is fluid or wall (ghosts come after the rows)
-            out[0] = w
             if self.unknown[j]:
+                # the diagonal sums the stored (possibly f16-rounded) weights: A stays symmetric and diagonally
+                # dominant, hence definite, whatever the storage precision
+                wq = ti.cast(ti.cast(w, self.vtype), self.s.real)
+                out[0] = wq
                 k = self.cnt[i]
                 if k < self.K:               # a fuller row is reported by max_row > K after the assembly
                     self.col[k, i] = j
-                    self.val[k, i] = -w
+                    self.val[k, i] = ti.cast(-wq, self.vtype)
                 self.cnt[i] = k + 1
             else:
+                out[0] = w
                 out[1] = w * self.s.p[j]
         return out
 
@@ -117,9 +121,9 @@ class PressureSolver:
         of surface particles (0, or the extrapolated surface pressure) must already be in ``state.p``."""
         self.max_row[None] = 0
         self.n_unknown[None] = 0
-        for i in self.b:
+        for i in self.r:
             self.cnt[i] = 0
-            self.b[i] = 0.0
+            self.r[i] = 0.0
             self.diag[i] = 1.0
             if self.unknown[i]:
                 ti.atomic_add(self.n_unknown[None], 1)
@@ -128,7 +132,7 @@ class PressureSolver:
                 rhs = (1.0 - self.gamma) * self.rho / dt * div - self.gamma * self.rho / (dt * dt) * dn
                 row = self.grid.for_each_neighbour(i, self.s.x, self._lap_row_term,
                                                    ti.Vector([0.0, 0.0], dt=self.s.real))
-                self.b[i] = -rhs / self.ops.c_lap + row[1]
+                self.r[i] = -rhs / self.ops.c_lap + row[1]      # b_i
                 diag = row[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
                 self.diag[i] = diag
                 n = self.cnt[i]
@@ -148,7 +152,7 @@ class PressureSolver:
         """(A vec)_i for an unknown row i."""
         acc = self.diag[i] * vec[i]
         for k in range(self.cnt[i]):
-            acc += self.val[k, i] * vec[self.col[k, i]]
+            acc += ti.cast(self.val[k, i], self.s.real) * vec[self.col[k, i]]
         return acc
 
     # -- PCG kernels ----------------------------------------------------------------------------------------------
@@ -157,13 +161,14 @@ class PressureSolver:
         self.bb[None] = 0.0
         self.rz_new[None] = 0.0
         self.rr[None] = 0.0
-        for i in self.b:
+        for i in self.r:
             if self.unknown[i]:
-                ri = self.b[i] - self._apply(i, self.s.p)
+                bi = self.r[i]
+                ri = bi - self._apply(i, self.s.p)
                 zi = self.precondition(i, ri)
                 self.r[i] = ri
                 self.d[i] = zi
-                self.bb[None] += ti.cast(self.b[i], ti.f64) ** 2
+                self.bb[None] += ti.cast(bi, ti.f64) ** 2
                 self.rz_new[None] += ti.cast(ri, ti.f64) * zi
                 self.rr[None] += ti.cast(ri, ti.f64) ** 2
             else:
@@ -211,7 +216,7 @@ class PressureSolver:
 
     @ti.kernel
     def _zero_unknowns(self):
-        for i in self.b:
+        for i in self.r:
             if self.unknown[i]:
                 self.s.p[i] = 0.0
 

@@ -95,7 +95,8 @@ class MPSSolver:
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
                                   case.compressibility, slots, self.lat_lap.neighbours, case.cg_tol, case.cg_max_iter, check,
                                   moving_tank=case.motion is not None,
-                                  serial=(not arch_is_gpu) and self.N <= case.cg_serial_below)
+                                  serial=(not arch_is_gpu) and self.N <= case.cg_serial_below,
+                                  matrix_precision=case.matrix_precision)
         g = [0.0] * self.dim
         g[-1] = -case.gravity
         self.g_vec = ti.Vector(g, dt=self.real)

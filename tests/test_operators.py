@@ -129,7 +129,7 @@ def ppe_system(s, dt):
         A[r, r] = diag[i]
         for k in range(cnt[i]):
             A[r, pos[col[k, i]]] += val[k, i]
-    return A, s.ppe.b.to_numpy()[idx], idx
+    return A, s.ppe.r.to_numpy()[idx], idx          # the assembly leaves b in r
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -152,3 +152,30 @@ def test_ppe_symmetric_positive_definite_and_cg_matches_dense(ti64, dim):
     np.testing.assert_allclose(p, np.linalg.solve(A, b), rtol=1e-8, atol=1e-8 * np.abs(p).max())
     # the first PPE of still water already gives a pressure increasing with depth
     assert p.max() > 0
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_ppe_f16_matrix_is_symmetric_definite_and_close(ti64, dim):
+    """numerics.matrix_precision = "f16": the stored weights are rounded to half precision, and the diagonal sums
+    the rounded weights, so A stays symmetric and definite; it differs from the full-precision A by the rounding
+    (relative 2^-11) only, and the CG solves the stored system."""
+    raw = {"geometry": {"tank": [0.5, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.5, 0.3, 0.3]}]},
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-12}}
+    systems = {}
+    for mp in ("real", "f16"):
+        raw["numerics"]["matrix_precision"] = mp
+        s = MPSSolver(resolve(raw, dim))
+        assert s.ppe.val.dtype == (ti.f16 if mp == "f16" else ti.f64)
+        A, b, idx = ppe_system(s, 1e-3)
+        s.state.p.fill(0.0)
+        assert s.ppe.cg().converged
+        systems[mp] = (A, b, idx, s.state.p.to_numpy()[idx])
+    A, b, idx, p = systems["f16"]
+    A64, b64, idx64, p64 = systems["real"]
+    np.testing.assert_array_equal(idx, idx64)
+    np.testing.assert_allclose(A, A.T, atol=0)
+    assert np.linalg.eigvalsh(A).min() > 0
+    off = ~np.eye(len(idx), dtype=bool)
+    assert 0 < np.abs(A - A64)[off].max() <= 2 ** -11 * np.abs(A64[off]).max()
+    np.testing.assert_allclose(p, np.linalg.solve(A, b), rtol=1e-8, atol=1e-8 * np.abs(p).max())
+    assert np.abs(p - p64).max() < 2e-3 * np.abs(p64).max()
