@@ -103,7 +103,9 @@ class PressureSolver:
             if self.unknown[j]:
                 # the diagonal sums the stored (possibly f16-rounded) weights: A stays symmetric and diagonally
                 # dominant, hence definite, whatever the storage precision
-                wq = ti.cast(ti.cast(w, self.vtype), self.s.real)
+                wq = w
+                if ti.static(self.vtype == ti.f16):   # f16 overflows at 65504: W = re/r - 1 of two clumped particles
+                    wq = ti.cast(ti.cast(ti.min(w, 3.0e4), ti.f16), self.s.real)
                 out[0] = wq
                 k = self.cnt[i]
                 if k < self.K:               # a fuller row is reported by max_row > K after the assembly
