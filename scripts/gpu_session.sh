@@ -25,25 +25,25 @@ bench)
      --out "$out/bench-l0_0.02-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 150 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
      --out "$out/bench-l0_0.0045-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
-all)   # everything in one call of at most ~9 minutes
+all)   # everything in one call of at most ~9.5 minutes, the most important first (a cut-off run keeps what it wrote)
   timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 240 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
+     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 110 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
+  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
+     --out "$out/bench-l0_0.0045-f32" 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
+     --steps 10 --out "$out/bench-l0_0.01-f32-f16matrix" 2>&1 | grep -v "^\[Taichi\]"
   d=/tmp/runs/dambreak3d-0.02
-  timeout 100 python3 -m taichi_mps dambreak --arch cuda --l0 0.02 --out $d --quiet --render --set render.interval=0.05 \
+  timeout 80 python3 -m taichi_mps dambreak --arch cuda --l0 0.02 --out $d --quiet --render --set render.interval=0.05 \
     2>&1 | tail -8 | tee "$out/run-0.02.txt"
   mkdir -p "$out/dambreak3d-0.02/frames"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml "$out/dambreak3d-0.02/"
   cp $d/frames/*.png "$out/dambreak3d-0.02/frames/" 2>/dev/null
-  timeout 200 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cpu,cuda --cpu-threads 1,$(nproc) --steps 20 \
-     --cpu-steps 2 --warmup 2 --render-frames 2 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
-     --out "$out/bench-l0_0.01-f64" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
-     --steps 10 --out "$out/bench-l0_0.01-f32-f16matrix" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
-     --out "$out/bench-l0_0.0045-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
+  timeout 40 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
+     --out "$out/bench-l0_0.01-f64" 2>&1 | grep -v "^\[Taichi\]" ;;
 mini)  # the short form, for a nearly spent device budget (~6 min)
   timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  timeout 170 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cpu,cuda --cpu-threads 1,$(nproc) --steps 10 \
-     --cpu-steps 1 --warmup 1 --render-frames 2 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
+  timeout 170 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 10 \
+     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 80 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 70 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 3 --warmup 1 --cg-iters 5 \
      --out "$out/bench-l0_0.0045-f32" 2>&1 | grep -v "^\[Taichi\]"
   d=/tmp/runs/dambreak3d-0.02

@@ -231,8 +231,10 @@ def _worker_main():
         sys.exit(1)
 
 
-def run_configs(configs, timeout_s=None, log=print):
-    """Run each configuration in a fresh process; returns the list of result dicts (errors as dicts with 'error')."""
+def run_configs(configs, timeout_s=None, log=print, on_result=None):
+    """Run each configuration in a fresh process; returns the list of result dicts (errors as dicts with 'error').
+    ``on_result(results)`` is called after each one (the CLI saves the partial results, so a killed bench keeps
+    what it measured)."""
     results = []
     for cfg in configs:
         label = f"{cfg['arch']}" + (f" x{cfg['threads']}" if cfg.get("threads") else "")
@@ -255,6 +257,10 @@ def run_configs(configs, timeout_s=None, log=print):
             res = {"error": f"worker died ({tail[0] if tail else 'no output'})", "arch": cfg["arch"],
                    "threads": cfg.get("threads")}
         results.append(res)
+        if res.get("error") is None:
+            log(f"bench: {label}: {res['step_ms']:.2f} ms/step")
+        if on_result is not None:
+            on_result(results)
     return results
 
 

@@ -79,11 +79,14 @@ def bench(argv) -> int:
                 configs.append(dict(base, arch="cpu", threads=t, steps=args.cpu_steps or args.steps))
         else:
             configs.append(dict(base, arch="cuda", threads=None, steps=args.steps))
-    results = run_configs(configs, timeout_s=args.timeout)
+    def save_partial(res):
+        (out / "bench.json").write_text(json.dumps({"date": stamp, "results": res, "complete": False}, indent=1))
+
+    results = run_configs(configs, timeout_s=args.timeout, on_result=save_partial)
     speedups(results)
     txt = table(results)
     print(txt)
-    (out / "bench.json").write_text(json.dumps({"date": stamp, "results": results}, indent=1))
+    (out / "bench.json").write_text(json.dumps({"date": stamp, "results": results, "complete": True}, indent=1))
     (out / "bench.md").write_text(txt + "\n")
     try:
         bar_chart(results, out / "bench.png")
