@@ -120,8 +120,8 @@ def worker(cfg: dict) -> dict:
     bw = _copy_bandwidth(arch, solver.real)
     s = 8 if case.precision == "f64" else 4
     # per PPE row (fluid and wall particles; every kernel loops over the rows and reads unknown[i]): matvec reads
-    # unknown, cnt, diag, d, writes q (the init, once per solve, reads b from r); update reads unknown, p, d, r, q, diag, writes p, r; direction reads unknown,
-    # r, diag, d, writes d (z = r / diag is never stored).
+    # unknown, cnt, diag, d, writes q; update reads unknown, p, d, r, q, diag, writes p, r; direction reads
+    # unknown, r, diag, d, writes d (z = r / diag is never stored; b sits in r until the solve's first kernel).
     per_row = (4 + 4 + 3 * s) + (4 + 7 * s) + (4 + 4 * s)
     # matvec over the unknown rows' stored slots: column index + value (f16: 2 B), and the gathered d_j
     per_slot = 4 + (2 if case.matrix_precision == "f16" else s) + s

@@ -201,7 +201,8 @@ def study(argv) -> int:
                 description="Run a grid of settings of one case and measure each one's cost and error (resumable).")
     p.add_argument("case")
     p.add_argument("--vary", action="append", default=[], metavar="KEY=A,B,C",
-                   help="l0, dt, cg_tol, precision, gamma, courant, re_lap, re_pnd, arch, threads (repeatable)")
+                   help="l0, dt, cg_tol, precision, gamma, courant, re_lap, re_pnd, matrix_precision, arch, "
+                        "threads (repeatable)")
     p.add_argument("--dim", type=int, choices=[2, 3])
     p.add_argument("--t-end", type=float)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed for every run")

@@ -68,12 +68,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "beta_low": ("float", 0.80, _UNIT),       # n* < beta_low n0 is always surface
         "alpha_surface": ("float", 0.9, _UNIT),   # |F| > alpha |F|0 confirms a candidate, eq. (11)-(12)
         "compressibility": ("float", 1.0e-9, _NONNEG),  # quasi-compressibility (1/Pa) added to the PPE diagonal
-        "clamp_negative_pressure": ("bool", True, None),
+        "clamp_negative_pressure": ("bool", True, None),  # use max(p, 0) in the gradient (suppresses tensile clumping)
         "gradient": (("pmin", "sum"), "pmin", None),      # pressure-gradient model (sum = paper eq. 4)
         # Dirichlet value on surface particles; auto = zero in 2-D, extrapolated in 3-D (docs/method.md)
         "surface_pressure": (("auto", "zero", "extrapolated"), "auto", None),
         "collision_distance": ("float", 0.8, _NONNEG),  # / l0; approaching pairs closer than this collide (0 = off)
-        "restitution": ("float", 0.2, _UNIT),            # coefficient of restitution of the collision model  # use max(p, 0) in the gradient (suppresses tensile clumping)
+        "restitution": ("float", 0.2, _UNIT),            # coefficient of restitution of the collision model
         "cg_tol": ("float", 1.0e-6, _POS),        # relative residual |r| / |b|
         "cg_max_iter": ("int", 2000, _POS),
         "cg_check_every": ("int", 0, _NONNEG),    # iterations between residual checks; 0 = auto (1 on CPU, 8 on GPU)

@@ -17,9 +17,9 @@ the fluid and wall particles, which ``geometry.build_particles`` puts before the
 vectors are not allocated for ghost particles, which are never unknowns.
 
 CG: Jacobi preconditioner (z = r / diag, formed where it is used, never stored), warm start from the last pressure,
-relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot products accumulated in f64), residual read by
-the host only every ``check_every`` iterations.  Non-unknown entries of every CG vector stay 0, so the iteration acts
-on the unknowns' subspace only.
+relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot
+products accumulated in f64), residual read by the host only every ``check_every`` iterations.  Non-unknown entries
+of every CG vector stay 0, so the iteration acts on the unknowns' subspace only.
 """
 
 import math
@@ -56,8 +56,8 @@ def ppe_rows(kind) -> int:
 @ti.data_oriented
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
-                 slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int, moving_tank: bool = False,
-                 serial: bool = False, matrix_precision: str = "real"):
+                 slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int,
+                 moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real"):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N

@@ -35,10 +35,12 @@ VARY_KEYS = {
     "l0": ("numerics.l0", float), "dt": ("numerics.dt", float), "cg_tol": ("numerics.cg_tol", float),
     "precision": ("numerics.precision", str), "gamma": ("numerics.gamma", float),
     "courant": ("numerics.courant", float), "re_lap": ("numerics.re_lap", float),
-    "re_pnd": ("numerics.re_pnd", float), "arch": (None, str), "threads": (None, int),
+    "re_pnd": ("numerics.re_pnd", float), "matrix_precision": ("numerics.matrix_precision", str),
+    "arch": (None, str), "threads": (None, int),
 }
 # finest = the reference: smallest l0, dt, cg_tol; f64 over f32
-FINE_ORDER = {"l0": 1, "dt": 1, "cg_tol": 1, "courant": 1, "precision": {"f64": 0, "f32": 1}}
+FINE_ORDER = {"l0": 1, "dt": 1, "cg_tol": 1, "courant": 1, "precision": {"f64": 0, "f32": 1},
+              "matrix_precision": {"real": 0, "f16": 1}}
 
 
 def parse_vary(items: list[str]) -> dict[str, list]:
