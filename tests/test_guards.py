@@ -56,3 +56,30 @@ def test_adaptive_dt_keeps_big_dt_stable(ti32):
     res = run_case(resolve(raw, 2), None)
     assert res.status == "ok", res.summary["message"]
     assert res.summary["max_courant"] <= 0.5
+
+
+def test_ppe_rows_need_ghosts_last():
+    """The PPE is allocated for the first fluid + wall particles only, so an index j < rows is the bounds guard of
+    every PPE read; a particle set with a ghost among them is refused instead of read out of range."""
+    from taichi_mps.geometry import GHOST, WALL
+    from taichi_mps.pressure import ppe_rows
+    assert ppe_rows(np.array([FLUID, FLUID, WALL, GHOST, GHOST])) == 3
+    assert ppe_rows(np.array([FLUID, WALL])) == 2
+    with pytest.raises(ValueError, match="ordered fluid, wall, ghost"):
+        ppe_rows(np.array([FLUID, GHOST, WALL]))
+
+
+def test_checkpoint_from_another_particle_order_is_refused(ti32, tmp_path):
+    """A checkpoint whose particle kinds do not line up with the case's (e.g. written before the fluid-wall-ghost
+    order) is refused with a message, never loaded into the wrong particles."""
+    from taichi_mps import checkpoint as ckpt
+    from taichi_mps.config import CaseError
+    raw = {"geometry": {"tank": [0.2, 0.2, 0.2], "fluid": [{"min": [0, 0, 0], "max": [0.2, 0.2, 0.1]}]},
+           "numerics": {"l0": 0.02}}
+    s = MPSSolver(resolve(raw, 2))
+    ckpt.save(tmp_path, s, {})
+    arrays, meta = ckpt.load(tmp_path)
+    ckpt.restore(s, arrays, meta)                       # its own checkpoint loads
+    arrays["kind"] = arrays["kind"][::-1].copy()        # the same particles in another order
+    with pytest.raises(CaseError, match="another order"):
+        ckpt.restore(s, arrays, meta)
