@@ -2,9 +2,10 @@
 
 On the CPU a Taichi kernel launch costs about 0.1-0.3 ms, and the parallel CG of ``pressure.py`` launches three
 kernels per iteration: below some ten thousand unknowns the launches, not the arithmetic, set the time of a solve.
-This kernel runs the whole solve (init, every iteration, the residual test) in one launch on one thread, with the
-same operator, preconditioner, warm start, f64 dot products and stopping rule |r| <= tol |b|, so it gives the same
-iterates up to the order of the floating-point sums.  ``PressureSolver`` picks it on the CPU when the particle
+This kernel runs the whole solve (init, every iteration, the residual test) in one launch on one thread. It calls
+the parallel CG's own row functions (``PressureSolver._init_row`` ...), so it has the same operator, preconditioner,
+warm start, f64 dot products and stopping rule |r| <= tol |b|, and gives the same iterates up to the order of the
+floating-point sums.  ``PressureSolver`` picks it on the CPU when the particle
 count is at most ``numerics.cg_serial_below`` (0 disables it); CUDA always runs the parallel CG.
 """
 import taichi as ti
@@ -24,19 +25,10 @@ class SerialCG:
             rz = ti.cast(0.0, ti.f64)
             rr = ti.cast(0.0, ti.f64)
             for i in range(self.ppe.rows):
-                if self.ppe.unknown[i]:
-                    bi = self.ppe.r[i]                      # the assembly leaves b in r
-                    ri = bi - self.ppe._apply(i, self.ppe.s.p)
-                    zi = self.ppe.precondition(i, ri)
-                    self.ppe.r[i] = ri
-                    self.ppe.d[i] = zi
-                    bb += ti.cast(bi, ti.f64) ** 2
-                    rz += ti.cast(ri, ti.f64) * zi
-                    rr += ti.cast(ri, ti.f64) ** 2
-                else:
-                    self.ppe.r[i] = 0.0
-                    self.ppe.d[i] = 0.0
-                    self.ppe.q[i] = 0.0
+                c = self.ppe._init_row(i)
+                bb += c[0]
+                rz += c[1]
+                rr += c[2]
             it = 0
             if bb == 0.0:
                 for i in range(self.ppe.rows):
@@ -46,32 +38,22 @@ class SerialCG:
                 while rr > tol2 * bb and it < max_iter:
                     pq = ti.cast(0.0, ti.f64)
                     for i in range(self.ppe.rows):
-                        if self.ppe.unknown[i]:
-                            qi = self.ppe._apply(i, self.ppe.d)
-                            self.ppe.q[i] = qi
-                            pq += ti.cast(self.ppe.d[i], ti.f64) * qi
+                        pq += self.ppe._matvec_row(i)
                     al = ti.cast(0.0, ti.f64)
                     if pq != 0.0:
                         al = rz / pq
-                    a = ti.cast(al, self.ppe.s.real)
                     rz_new = ti.cast(0.0, ti.f64)
                     rr = 0.0
                     for i in range(self.ppe.rows):
-                        if self.ppe.unknown[i]:
-                            self.ppe.s.p[i] += a * self.ppe.d[i]
-                            ri = self.ppe.r[i] - a * self.ppe.q[i]
-                            zi = self.ppe.precondition(i, ri)
-                            self.ppe.r[i] = ri
-                            rz_new += ti.cast(ri, ti.f64) * zi
-                            rr += ti.cast(ri, ti.f64) ** 2
+                        c = self.ppe._update_row(i, ti.cast(al, self.ppe.s.real))
+                        rz_new += c[0]
+                        rr += c[1]
                     bt = ti.cast(0.0, ti.f64)
                     if rz != 0.0:
                         bt = rz_new / rz
                     rz = rz_new
-                    b = ti.cast(bt, self.ppe.s.real)
                     for i in range(self.ppe.rows):
-                        if self.ppe.unknown[i]:
-                            self.ppe.d[i] = self.ppe.precondition(i, self.ppe.r[i]) + b * self.ppe.d[i]
+                        self.ppe._direction_row(i, ti.cast(bt, self.ppe.s.real))
                     it += 1
                     if not (rr < 1e300):   # non-finite: stop, the caller reports it
                         break

@@ -157,36 +157,70 @@ class PressureSolver:
             acc += ti.cast(self.val[k, i], self.s.real) * vec[self.col[k, i]]
         return acc
 
-    # -- PCG kernels ----------------------------------------------------------------------------------------------
+    # -- PCG, one row at a time (shared by these kernels and the one-kernel serial CG of cg_serial.py) --------------
+    @ti.func
+    def _init_row(self, i):
+        """r_i = b_i - (A p)_i (b sits in r after the assembly), d_i = z_i; zeros off the unknowns.  Returns row i's
+        share of (|b|^2, r.z, |r|^2)."""
+        out = ti.Vector([0.0, 0.0, 0.0], dt=ti.f64)
+        if self.unknown[i]:
+            bi = self.r[i]
+            ri = bi - self._apply(i, self.s.p)
+            zi = self.precondition(i, ri)
+            self.r[i] = ri
+            self.d[i] = zi
+            out = ti.Vector([ti.cast(bi, ti.f64) ** 2, ti.cast(ri, ti.f64) * zi, ti.cast(ri, ti.f64) ** 2])
+        else:
+            self.r[i] = 0.0
+            self.d[i] = 0.0
+            self.q[i] = 0.0
+        return out
+
+    @ti.func
+    def _matvec_row(self, i):
+        """q_i = (A d)_i; returns d_i q_i."""
+        out = ti.cast(0.0, ti.f64)
+        if self.unknown[i]:
+            qi = self._apply(i, self.d)
+            self.q[i] = qi
+            out = ti.cast(self.d[i], ti.f64) * qi
+        return out
+
+    @ti.func
+    def _update_row(self, i, al):
+        """p_i += alpha d_i, r_i -= alpha q_i; returns row i's share of (r.z, |r|^2)."""
+        out = ti.Vector([0.0, 0.0], dt=ti.f64)
+        if self.unknown[i]:
+            self.s.p[i] += al * self.d[i]
+            ri = self.r[i] - al * self.q[i]
+            zi = self.precondition(i, ri)
+            self.r[i] = ri
+            out = ti.Vector([ti.cast(ri, ti.f64) * zi, ti.cast(ri, ti.f64) ** 2])
+        return out
+
+    @ti.func
+    def _direction_row(self, i, bt):
+        """d_i = z_i + beta d_i."""
+        if self.unknown[i]:
+            self.d[i] = self.precondition(i, self.r[i]) + bt * self.d[i]
+
     @ti.kernel
     def _cg_init(self):
         self.bb[None] = 0.0
         self.rz_new[None] = 0.0
         self.rr[None] = 0.0
         for i in self.r:
-            if self.unknown[i]:
-                bi = self.r[i]
-                ri = bi - self._apply(i, self.s.p)
-                zi = self.precondition(i, ri)
-                self.r[i] = ri
-                self.d[i] = zi
-                self.bb[None] += ti.cast(bi, ti.f64) ** 2
-                self.rz_new[None] += ti.cast(ri, ti.f64) * zi
-                self.rr[None] += ti.cast(ri, ti.f64) ** 2
-            else:
-                self.r[i] = 0.0
-                self.d[i] = 0.0
-                self.q[i] = 0.0
+            c = self._init_row(i)
+            self.bb[None] += c[0]
+            self.rz_new[None] += c[1]
+            self.rr[None] += c[2]
 
     @ti.kernel
     def _cg_matvec(self):
         self.rz[None] = self.rz_new[None]
         self.pq[None] = 0.0
         for i in self.d:
-            if self.unknown[i]:
-                qi = self._apply(i, self.d)
-                self.q[i] = qi
-                self.pq[None] += ti.cast(self.d[i], ti.f64) * qi
+            self.pq[None] += self._matvec_row(i)
 
     @ti.kernel
     def _cg_update(self):
@@ -197,14 +231,9 @@ class PressureSolver:
         self.rz_new[None] = 0.0
         self.rr[None] = 0.0
         for i in self.d:
-            if self.unknown[i]:
-                al = ti.cast(self.alpha[None], self.s.real)
-                self.s.p[i] += al * self.d[i]
-                ri = self.r[i] - al * self.q[i]
-                zi = self.precondition(i, ri)
-                self.r[i] = ri
-                self.rz_new[None] += ti.cast(ri, ti.f64) * zi
-                self.rr[None] += ti.cast(ri, ti.f64) ** 2
+            c = self._update_row(i, ti.cast(self.alpha[None], self.s.real))
+            self.rz_new[None] += c[0]
+            self.rr[None] += c[1]
 
     @ti.kernel
     def _cg_direction(self):
@@ -213,8 +242,7 @@ class PressureSolver:
             bt = self.rz_new[None] / self.rz[None]
         self.beta[None] = bt
         for i in self.d:
-            if self.unknown[i]:
-                self.d[i] = self.precondition(i, self.r[i]) + ti.cast(self.beta[None], self.s.real) * self.d[i]
+            self._direction_row(i, ti.cast(self.beta[None], self.s.real))
 
     @ti.kernel
     def _zero_unknowns(self):
@@ -225,18 +253,12 @@ class PressureSolver:
     def cg(self) -> SolveStats:
         """Solve A p = b in place in ``state.p`` (warm start from its current values)."""
         if self.serial is not None:
-            it, rr, bb = self.serial.solve(self.tol, self.max_iter)
-            nu = self.n_unknown[None]
-            if bb == 0.0:
-                return SolveStats(0, 0.0, True, nu)
-            res = math.sqrt(rr / bb) if math.isfinite(rr) else float("nan")
-            return SolveStats(it, res, bool(rr <= self.tol ** 2 * bb), nu)
+            return self._stats(*self.serial.solve(self.tol, self.max_iter))
         self._cg_init()
         bb = self.bb[None]
-        nu = self.n_unknown[None]
         if bb == 0.0:
             self._zero_unknowns()
-            return SolveStats(0, 0.0, True, nu)
+            return self._stats(0, 0.0, 0.0)
         target = (self.tol ** 2) * bb
         rr = self.rr[None]
         it = 0
@@ -249,8 +271,15 @@ class PressureSolver:
             rr = self.rr[None]
             if not math.isfinite(rr):
                 break
+        return self._stats(it, rr, bb)
+
+    def _stats(self, it: int, rr: float, bb: float) -> SolveStats:
+        """Iterations, relative residual |r|/|b| and convergence (|r| <= tol |b|) of a solve; b = 0 is solved by 0."""
+        nu = self.n_unknown[None]
+        if bb == 0.0:
+            return SolveStats(0, 0.0, True, nu)
         res = math.sqrt(rr / bb) if math.isfinite(rr) else float("nan")
-        return SolveStats(it, res, bool(rr <= target), nu)
+        return SolveStats(it, res, bool(rr <= self.tol ** 2 * bb), nu)
 
     # -- ghosts -----------------------------------------------------------------------------------------------------
     @ti.func

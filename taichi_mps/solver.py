@@ -93,7 +93,8 @@ class MPSSolver:
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
-                                  case.compressibility, slots, self.lat_lap.neighbours, case.cg_tol, case.cg_max_iter, check,
+                                  case.compressibility, slots, self.lat_lap.neighbours, case.cg_tol,
+                                  case.cg_max_iter, check,
                                   moving_tank=case.motion is not None,
                                   serial=(not arch_is_gpu) and self.N <= case.cg_serial_below,
                                   matrix_precision=case.matrix_precision)

@@ -179,3 +179,25 @@ def test_ppe_f16_matrix_is_symmetric_definite_and_close(ti64, dim):
     assert 0 < np.abs(A - A64)[off].max() <= 2 ** -11 * np.abs(A64[off]).max()
     np.testing.assert_allclose(p, np.linalg.solve(A, b), rtol=1e-8, atol=1e-8 * np.abs(p).max())
     assert np.abs(p - p64).max() < 2e-3 * np.abs(p64).max()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_serial_and_parallel_cg_agree(ti64, dim):
+    """The one-kernel serial CG (small CPU problems) and the parallel kernels (CUDA, large problems) share their row
+    functions: on the same system they take the same iterations and give the same pressure."""
+    raw = {"geometry": {"tank": [0.5, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.5, 0.3, 0.3]}]},
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-10}}
+    out = {}
+    for below in (20000, 0):
+        raw["numerics"]["cg_serial_below"] = below
+        s = MPSSolver(resolve(raw, dim))
+        assert (s.ppe.serial is not None) == (below > 0)
+        A, b, idx = ppe_system(s, 1e-3)
+        s.state.p.fill(0.0)
+        stats = s.ppe.cg()
+        assert stats.converged and stats.iterations > 5
+        out[below] = (stats.iterations, s.state.p.to_numpy()[idx], np.linalg.solve(A, b))
+    (it_s, p_s, ref), (it_p, p_p, _) = out[20000], out[0]
+    assert abs(it_s - it_p) <= 1
+    np.testing.assert_allclose(p_s, p_p, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+    np.testing.assert_allclose(p_p, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
