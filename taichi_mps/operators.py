@@ -68,7 +68,8 @@ class Operators:
         return out
 
     @ti.func
-    def _p(self, j):
+    def acting_pressure(self, j):
+        """The pressure particle j acts with: max(p, 0) when negative pressures are clamped (numerics.clamp)."""
         p = self.s.p[j]
         if ti.static(self.clamp):
             p = ti.max(p, 0.0)
@@ -88,9 +89,9 @@ class Operators:
         out = ti.Vector.zero(self.s.real, self.dim)
         if w > 0 and r > self.r_min:
             if ti.static(self.gradient == "sum"):
-                out = (self._p(j) + self._p(i)) / (r * r) * xij * w
+                out = (self.acting_pressure(j) + self.acting_pressure(i)) / (r * r) * xij * w
             else:
-                out = (self._p(j) - self.s.pmin[i]) / (r * r) * xij * w
+                out = (self.acting_pressure(j) - self.s.pmin[i]) / (r * r) * xij * w
         return out
 
     @ti.func
@@ -98,7 +99,7 @@ class Operators:
         """Pressure of a neighbour inside re_pnd (for the minimum p^_i); +inf-like outside."""
         out = ti.cast(3.0e38, self.s.real)
         if r < self.re_pnd:
-            out = self._p(j)
+            out = self.acting_pressure(j)
         return out
 
     @ti.func

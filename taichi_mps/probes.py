@@ -51,7 +51,7 @@ class ProbeSet:
                     d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
                 if d2 < radius * radius:
                     # the pressure the solver acts with: max(p, 0) when negative pressures are clamped
-                    self._sum[None] += ti.cast(self.solver.ops._p(i), ti.f64)
+                    self._sum[None] += ti.cast(self.solver.ops.acting_pressure(i), ti.f64)
                     self._cnt[None] += 1
         out = ti.cast(0.0, ti.f64)
         if self._cnt[None] > 0:

@@ -35,6 +35,28 @@ class RunResult:
     probes: dict = field(default_factory=dict)
 
 
+@dataclass
+class StepLog:
+    """What the run records of every step (also in ``steps.h5``), and the clock the summary reports."""
+    wall0: float = 0.0                 # perf_counter at the start of run_case
+    setup_s: float = 0.0               # building the solver and the outputs
+    loop0: float = 0.0                 # perf_counter when the time loop began
+    first_step_s: float = 0.0          # the first step (JIT compilation included)
+    steps: int = 0                     # steps of this session (a resumed run counts from the checkpoint)
+    cg_its: list = field(default_factory=list)
+    cg_res: list = field(default_factory=list)
+    cg_conv: list = field(default_factory=list)
+    dts: list = field(default_factory=list)
+    courants: list = field(default_factory=list)
+
+    def add(self, dt, info):
+        self.cg_its.append(info.cg.iterations)
+        self.cg_res.append(info.cg.residual)
+        self.cg_conv.append(float(info.cg.converged))
+        self.courants.append(info.courant)
+        self.dts.append(dt)
+
+
 def parse_every(text) -> tuple[str, float]:
     """``--checkpoint-every``: ``0.1`` (simulated seconds) or ``200steps`` -> ("time", 0.1) / ("steps", 200)."""
     from .config import CaseError
@@ -63,7 +85,7 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
     from ``run_dir/checkpoint.npz``, truncating every output after the checkpoint's time first.
     """
     t_end = case.t_end if t_end is None else t_end
-    wall0 = time.perf_counter()
+    steplog = StepLog(wall0=time.perf_counter())
     solver = MPSSolver(case, arch_is_gpu=(arch == "cuda"))
     probes = ProbeSet(solver, case.probes)
     names = probes.names + list(ProbeSet.DIAGNOSTICS)
@@ -141,23 +163,19 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
                 while drv["next_frame"] <= solver.t + eps:
                     drv["next_frame"] += frame_interval
 
-    setup_s = time.perf_counter() - wall0
+    steplog.setup_s = time.perf_counter() - steplog.wall0
     status, message = "ok", ""
-    cg_its, cg_res, dts, cg_conv, courants = [], [], [], [], []
-    if resume and run_dir is not None:
+    if resume and run_dir is not None:      # the summary covers the whole run, the steps before the kill included
         steps_writer.flush()
-        st = {k: steps_writer.f[k][...] for k in STEP_FIELDS}
-        cg_its, cg_res, dts = list(st["cg_iterations"]), list(st["cg_residual"]), list(st["dt"])
-        cg_conv, courants = list(st["cg_converged"]), list(st["courant"])
-    loop0 = time.perf_counter()
-    first_step_s = 0.0
-    steps_here = 0
+        st = {k: list(steps_writer.f[k][...]) for k in STEP_FIELDS}
+        steplog.cg_its, steplog.cg_res, steplog.dts = st["cg_iterations"], st["cg_residual"], st["dt"]
+        steplog.cg_conv, steplog.courants = st["cg_converged"], st["courant"]
+    steplog.loop0 = time.perf_counter()
     eps = 1e-9 * max(t_end, 1.0)
 
     def write_summary(status_, message_):
         """The summary as it stands; written to summary.json when there is a run folder."""
-        s = make_summary(case, solver, arch, status_, message_, t_end, wall0, setup_s, loop0, first_step_s,
-                         steps_here, cg_its, cg_res, cg_conv, dts, courants, drv, renderer, render_note, snaps)
+        s = make_summary(case, solver, arch, status_, message_, t_end, steplog, drv, renderer, render_note, snaps)
         if run_dir is not None:
             write_json_atomic(run_dir / "summary.json", s)
         return s
@@ -168,7 +186,7 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
         if not resume:
             outputs(eps, force=True)
         while solver.t < t_end - eps:
-            if max_steps is not None and steps_here >= max_steps:
+            if max_steps is not None and steplog.steps >= max_steps:
                 break
             dt = solver.choose_dt(drv["vmax"])
             # land on t_end without a sliver step: the PPE source scales as 1/dt and 1/dt^2 (eq. 8), so a tiny
@@ -179,16 +197,12 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
                 raise SimulationError(f"time step collapsed to {dt:.3g} s at t = {solver.t:.6g} s")
             ts = time.perf_counter()
             info = solver.step(dt)
-            steps_here += 1
-            if steps_here == 1:
-                first_step_s = time.perf_counter() - ts
+            steplog.steps += 1
+            if steplog.steps == 1:
+                steplog.first_step_s = time.perf_counter() - ts
             drv["vmax"] = info.max_speed
             drv["ppe_row_max"] = max(drv.get("ppe_row_max", 0), info.cg.max_row)
-            cg_its.append(info.cg.iterations)
-            cg_res.append(info.cg.residual)
-            cg_conv.append(float(info.cg.converged))
-            courants.append(info.courant)
-            dts.append(dt)
+            steplog.add(dt, info)
             if steps_writer:
                 steps_writer.append(solver.t, [dt, info.cg.iterations, info.cg.residual, float(info.cg.converged),
                                                info.max_speed, info.courant])
@@ -218,10 +232,14 @@ def run_case(case: Case, run_dir: Path | None, arch: str = "cpu", progress=None,
                      probes={k: np.asarray(v) for k, v in series.items()})
 
 
-def make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loop0, first_step_s, steps_here,
-                 cg_its, cg_res, cg_conv, dts, courants, drv, renderer, render_note, snaps) -> dict:
+def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, drv, renderer, render_note,
+                 snaps) -> dict:
+    """summary.json's content (README "Outputs"): the run's counts, clock, CG and time-step statistics."""
     now = time.perf_counter()
-    loop = now - loop0
+    loop = now - steplog.loop0
+    steps_here, first_step_s = steplog.steps, steplog.first_step_s
+    cg_its, cg_res, cg_conv = steplog.cg_its, steplog.cg_res, steplog.cg_conv
+    dts, courants = steplog.dts, steplog.courants
     counts = solver.counts()
     nbytes = solver_bytes(solver)
     s = {
@@ -230,7 +248,8 @@ def make_summary(case, solver, arch, status, message, t_end, wall0, setup_s, loo
         "status": status, "message": message,
         "t": solver.t, "t_end": t_end, "steps": solver.step_count, "steps_this_session": steps_here,
         "particles": counts, "excluded_particles": solver.excluded,
-        "wall_time_s": now - wall0, "setup_time_s": setup_s, "loop_time_s": loop, "first_step_s": first_step_s,
+        "wall_time_s": now - steplog.wall0, "setup_time_s": steplog.setup_s, "loop_time_s": loop,
+        "first_step_s": first_step_s,
         "time_per_step_ms": 1e3 * loop / max(steps_here, 1),
         "time_per_step_ms_after_first": 1e3 * (loop - first_step_s) / max(steps_here - 1, 1),
         "phase_time_s": dict(solver.timer.totals),

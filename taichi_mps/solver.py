@@ -235,7 +235,7 @@ class MPSSolver:
             for i in self.state.x:
                 if self.state.kind[i] == FLUID and self.state.active[i]:
                     self.state.pmin[i] = self.grid.min_over_neighbours(i, self.state.x, self.ops.p_term,
-                                                                       self.ops._p(i))
+                                                                       self.ops.acting_pressure(i))
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 gp = self.grid.for_each_neighbour(i, self.state.x, self.ops.grad_p_term,
