@@ -28,7 +28,7 @@ class Probe:
         if ti.static(self.s.ops.gradient == "pmin"):
             for i in self.s.state.x:
                 self.s.state.pmin[i] = self.s.grid.min_over_neighbours(i, self.s.state.x, self.s.ops.p_term,
-                                                                       self.s.ops._p(i))
+                                                                       self.s.ops.acting_pressure(i))
         for i in self.s.state.x:
             self.vec[i] = self.s.ops.c_grad * self.s.grid.for_each_neighbour(
                 i, self.s.state.x, self.s.ops.grad_p_term, ti.Vector.zero(ti.f64, self.s.dim))
