@@ -57,4 +57,8 @@ micro) # the shortest form (~4 min): CUDA test, one arch comparison at the paper
      --out "$out/bench-l0_0.02-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 150 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 10 \
      --cpu-steps 1 --warmup 1 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
+nano)  # the last resort (~2.5 min): the CUDA test and the paper's size on the card alone
+  timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 90 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 1 --render-frames 2 \
+     --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
 esac

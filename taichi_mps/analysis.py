@@ -60,6 +60,16 @@ def martin_moyce():
     return d[:, 0], d[:, 1]
 
 
+def martin_moyce_by_size():
+    """Martin & Moyce's Fig. 3, n^2 = 2, for their two column widths (PySPH's digitisation): {label: (T, Z)}."""
+    out = {}
+    for label, name in (("a_2.25in", "pysph_mm_a2.25in_n2_2.dat"), ("a_1.125in", "pysph_mm_a1.125in_n2_2.dat")):
+        d = np.loadtxt(DATA / MARTIN_MOYCE / name)
+        d = d[np.argsort(d[:, 0])]
+        out[label] = (d[:, 0], d[:, 1])
+    return out
+
+
 def koshizuka_oka_mps():
     """Koshizuka & Oka (1996) MPS front (numerical reference): (T, Z)."""
     d = np.loadtxt(DATA / MARTIN_MOYCE / "pysph_koshizuka_oka1996_MPS_numerical.dat")
@@ -108,16 +118,31 @@ def dambreak_p1_metrics(t, p, rho=1000.0, g=9.81, H=H_BUCHNER) -> dict:
 
 
 def front_metrics(t, front, a, g=9.81) -> dict:
-    """Mean relative error of Z(T) against Martin & Moyce (and Koshizuka & Oka's MPS) for 0.5 <= T <= 2.5."""
+    """Mean relative error of Z(T) against Martin & Moyce (and Koshizuka & Oka's MPS) for 0.5 <= T <= 2.5.
+
+    Also, against the experiment: the signed mean error (> 0: the run leads), the same against each of Martin &
+    Moyce's two column widths, and the lag dT (in T) by which the run best matches the experiment, Z_run(T + dT) ~
+    Z_exp(T) (dT < 0: the run leads), with the error left after that shift: a run that only starts early or late
+    has a small error after it."""
     T, Z = np.asarray(t) * math.sqrt(2 * g / a), np.asarray(front) / a
     out = {}
-    for key, (Tr, Zr) in (("experiment", martin_moyce()), ("koshizuka_oka_mps", koshizuka_oka_mps())):
+    refs = [("experiment", martin_moyce()), ("koshizuka_oka_mps", koshizuka_oka_mps())]
+    refs += [(f"experiment_{k}", v) for k, v in martin_moyce_by_size().items()]
+    for key, (Tr, Zr) in refs:
         m = (Tr >= FRONT_WINDOW[0]) & (Tr <= FRONT_WINDOW[1]) & (Tr <= T[-1])
         if not m.any():
             out[f"front_mean_rel_error_vs_{key}"] = math.nan
             continue
         Zs = np.interp(Tr[m], T, Z)
         out[f"front_mean_rel_error_vs_{key}"] = float(np.mean(np.abs(Zs - Zr[m]) / Zr[m]))
+        if key == "experiment":
+            out["front_mean_signed_error_vs_experiment"] = float(np.mean((Zs - Zr[m]) / Zr[m]))
+            shifts = np.linspace(-0.5, 0.5, 201)
+            shifts = shifts[Tr[m].max() + shifts <= T[-1]]      # no shift that reads past the run's end
+            errs = [np.mean(np.abs(np.interp(Tr[m] + s, T, Z) - Zr[m]) / Zr[m]) for s in shifts]
+            k = int(np.argmin(errs)) if errs else None
+            out["front_lag_T"] = float(shifts[k]) if errs else math.nan
+            out["front_mean_rel_error_after_shift"] = float(errs[k]) if errs else math.nan
     out["T_end"] = float(T[-1]) if len(T) else 0.0
     return out
 

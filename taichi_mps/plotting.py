@@ -98,6 +98,8 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         ax.plot(t * math.sqrt(2 * case.gravity / a), probes["front"] / a, lw=1.2, label="this run")
         Tr, Zr = an.martin_moyce()
         ax.plot(Tr, Zr, "ko", ms=4, label="experiment, Martin & Moyce 1952 (n² = 2)")
+        for (lab, (Ts, Zs)), mk in zip(an.martin_moyce_by_size().items(), ("^", "v")):
+            ax.plot(Ts, Zs, mk, color="k", ms=4, mfc="none", label=f"the same, {lab.replace('a_', 'a = ')}")
         Tk, Zk = an.koshizuka_oka_mps()
         ax.plot(Tk, Zk, "s", color="tab:gray", ms=3, mfc="none", label="MPS, Koshizuka & Oka 1996")
         ax.axvspan(*an.FRONT_WINDOW, color="tab:orange", alpha=0.08, label="error window")

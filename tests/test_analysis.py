@@ -35,6 +35,18 @@ def test_front_metric_of_the_experiment_is_zero():
     assert m["front_mean_rel_error_vs_experiment"] == pytest.approx(0, abs=1e-12)
     m = an.front_metrics(T / math.sqrt(2 * g / a), 1.1 * Z * a, a, g)
     assert m["front_mean_rel_error_vs_experiment"] == pytest.approx(0.1, abs=1e-9)
+    assert m["front_mean_signed_error_vs_experiment"] == pytest.approx(0.1, abs=1e-9)
+    # a run 0.2 behind the experiment in T: found as a lag of 0.2 that removes most of the error
+    Tf = np.linspace(0, 3.2, 400)
+    Zf = np.interp(Tf - 0.2, T, Z)
+    m = an.front_metrics(Tf / math.sqrt(2 * g / a), Zf * a, a, g)
+    assert m["front_mean_signed_error_vs_experiment"] < -0.02
+    assert m["front_lag_T"] == pytest.approx(0.2, abs=0.011)
+    assert m["front_mean_rel_error_after_shift"] < 0.01
+    # Martin & Moyce's two column widths lie within a few per cent of the tabulation used above
+    for k in ("a_2.25in", "a_1.125in"):
+        m = an.front_metrics(T / math.sqrt(2 * g / a), Z * a, a, g)
+        assert m[f"front_mean_rel_error_vs_experiment_{k}"] < 0.05
 
 
 def test_sloshing_metric_on_a_church_roof_signal():
