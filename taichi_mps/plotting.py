@@ -108,7 +108,9 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         ax.set_xlim(0, 3.5)
         ax.set_ylim(0.8, 4.2)
         ax.set_title(f"water front: {title}\nmean rel. error {100 * m['front_mean_rel_error_vs_experiment']:.1f} % vs "
-                     f"experiment, {100 * m['front_mean_rel_error_vs_koshizuka_oka_mps']:.1f} % vs K&O MPS",
+                     f"experiment, {100 * m['front_mean_rel_error_vs_koshizuka_oka_mps']:.1f} % vs K&O MPS; "
+                     f"shifted by dT = {m.get('front_lag_T', math.nan):+.2f}: "
+                     f"{100 * m.get('front_mean_rel_error_after_shift', math.nan):.1f} % vs experiment",
                      fontsize=9)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)

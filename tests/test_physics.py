@@ -116,6 +116,12 @@ def test_martin_moyce_front(ti32):
     assert err < 0.15, err
     # the front accelerates and moves monotonically
     assert np.all(np.diff(Z) > 0)
+    # the gap is a start-time offset, not a wrong front speed: shifted in time, the run lies on the experiment
+    # (measured: lag -0.22 in T, 1.7 % after the shift); a front of the wrong speed cannot be shifted onto it
+    from taichi_mps.analysis import front_metrics
+    m = front_metrics(res.probes["time"], res.probes["front"], a=0.2)
+    assert -0.35 < m["front_lag_T"] < 0.0, m
+    assert m["front_mean_rel_error_after_shift"] < 0.04, m
 
 
 @pytest.mark.slow
