@@ -61,4 +61,8 @@ nano)  # the last resort (~2.5 min): the CUDA test and the paper's size on the c
   timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 90 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 1 --render-frames 2 \
      --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
+pico)  # under 3 minutes of budget: the paper's size on the card first, then the CUDA test
+  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 1 \
+     --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
+  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt" ;;
 esac
