@@ -78,6 +78,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "cg_max_iter": ("int", 2000, _POS),
         "cg_check_every": ("int", 0, _NONNEG),    # iterations between residual checks; 0 = auto (1 on CPU, 8 on GPU)
         "cg_serial_below": ("int", 20000, _NONNEG),  # CPU: whole CG in one serial kernel up to this many particles
+        "sort_every": ("int", 100, _NONNEG),      # steps between renumbering the fluid in cell order; 0 = never
         "on_cg_failure": (("continue", "stop"), "continue", None),
         "precision": (("f32", "f64"), "f32", None),
         "t_end": ("float", 1.0, _POS),
@@ -188,6 +189,7 @@ class Case:
     cg_max_iter: int
     cg_check_every: int
     cg_serial_below: int
+    sort_every: int
     on_cg_failure: str
     precision: str
     t_end: float

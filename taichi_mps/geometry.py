@@ -99,8 +99,6 @@ def build_particles(case: Case) -> ParticleSet:
     xo, ko = obstacle_particles(case)
     x = np.concatenate([xf, xw, xo])
     kind = np.concatenate([np.full(len(xf), FLUID), kw, ko]).astype(np.int32)
-    order = np.argsort(kind, kind="stable")
-    x, kind = x[order], kind[order]
     layers = 1 + case.ghost_layers
     pad = (layers + 1) * case.l0
     lo = np.full(case.dim, -pad)
@@ -110,4 +108,10 @@ def build_particles(case: Case) -> ParticleSet:
     if case.motion is not None:  # the domain covers the tank wherever its prescribed motion takes it
         e = case.motion.extent()
         lo, hi = lo - e, hi + e
+    # within each kind, the particles go in the order of the neighbour grid's cells (cell size = the larger
+    # effective radius, row-major as in grid.cell_id), so that one cell's particles lie together in memory
+    h = max(case.re_pnd, case.re_lap) * case.l0
+    c = np.floor((x - lo) / h).astype(np.int64)
+    order = np.lexsort([c[:, a] for a in reversed(range(case.dim))] + [kind])
+    x, kind = x[order], kind[order]
     return ParticleSet(x=x, kind=kind, domain_lo=lo, domain_hi=hi)

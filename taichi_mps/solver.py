@@ -86,6 +86,7 @@ class MPSSolver:
         self.state = ParticleState(self.particles, self.real, min_pressure=case.gradient == "pmin",
                                    surface_acceleration=self.extrapolate_surface)
         self.N = self.state.N
+        self.n_fluid = int(np.sum(self.particles.kind == FLUID))   # fluid particles are ids 0 .. n_fluid - 1
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
                                   max(self.re_pnd, self.re_lap), self.real)
         self.ops = Operators(self.state, self.re_pnd, self.re_lap, self.n0, self.lat_lap.n0, self.lat_lap.lambda0,
@@ -129,6 +130,52 @@ class MPSSolver:
                 for a in ti.static(range(self.dim)):
                     self.state.x[i][a] = self.x0[i][a] + d[a]
                     self.state.v[i][a] = u[a]
+
+    # -- 1b. renumbering the fluid in cell order ---------------------------------------------------------------------
+    def sort_fluid(self) -> bool:
+        """Renumber the fluid particles in the order of their grid cells (``numerics.sort_every``), so that the
+        particles one cell holds, and hence every neighbour sum and CG row, read memory that lies together.
+
+        Uses the cells of the last ``grid.build``, which must be rebuilt afterwards.  Only the fluid moves: its
+        particles stay ids 0 .. n_fluid - 1 (walls and ghosts keep their ids, so the fluid-wall-ghost order and the
+        PPE's rows hold), excluded ones go last.  The sort is stable (ties keep their order), so the new order is
+        the same on every arch and thread count.  Every particle field moves, the pressure (the CG's warm start)
+        included.  Returns False when the fluid was already in order."""
+        nf = self.n_fluid
+        if nf < 2:
+            return False
+        cell = self.grid.particle_cell.to_numpy()[:nf]
+        key = np.where(cell >= 0, cell, np.iinfo(np.int32).max)
+        order = np.argsort(key, kind="stable").astype(np.int32)
+        if np.array_equal(order, np.arange(nf, dtype=np.int32)):
+            return False
+        perm = np.arange(self.N, dtype=np.int32)
+        perm[:nf] = order
+        # scratch: the grid's particle list (rebuilt next) holds the permutation, the CG's direction d (assembled
+        # afresh every step) each gathered component; no field is allocated for the sort
+        self.grid.cell_particles.from_numpy(perm)
+        s = self.state
+        for f in [s.x, s.v, s.acc] + ([s.ap] if s.ap is not None else []):
+            for a in range(self.dim):
+                self._gather(f, a, nf)
+        for f in [s.p, s.n, s.surface, s.active] + ([s.pmin] if s.pmin is not None else []):
+            self._gather(f, -1, nf)
+        return True
+
+    @ti.kernel
+    def _gather(self, f: ti.template(), a: ti.template(), nf: ti.i32):
+        """f[i] = f[perm[i]] for i < nf (component ``a`` of a vector field, or a scalar field for a = -1)."""
+        for i in range(nf):
+            j = self.grid.cell_particles[i]
+            if ti.static(a >= 0):
+                self.ppe.d[i] = ti.cast(f[j][a], self.real)
+            else:
+                self.ppe.d[i] = ti.cast(f[j], self.real)
+        for i in range(nf):
+            if ti.static(a >= 0):
+                f[i][a] = ti.cast(self.ppe.d[i], f.dtype)
+            else:
+                f[i] = ti.cast(self.ppe.d[i], f.dtype)
 
     # -- 2. explicit forces ----------------------------------------------------------------------------------------
     @ti.kernel
@@ -298,6 +345,8 @@ class MPSSolver:
         excluded = self.grid.build(self.state.x, self.state.active)                      # 1
         if excluded:
             self._check_finite("the update (step 8) of the previous step")
+        if c.sort_every and self.step_count % c.sort_every == 0 and self.sort_fluid():
+            self.grid.build(self.state.x, self.state.active)
         tm.lap("neighbour_search")
         self.explicit_forces()                                                            # 2
         tm.lap("explicit_forces")
