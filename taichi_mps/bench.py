@@ -12,7 +12,8 @@ fresh process gives a clean memory reading.  A worker
    iteration's bandwidth *floor*: the bytes one iteration must move (each kernel's reads and writes of every particle's
    entries, the stored slots of the unknown rows, one gather of the direction per slot) divided by that bandwidth;
 5. reports memory: bytes of every Taichi field the run allocated (exact) and, on CUDA, the card's used memory before
-   and after (``nvidia-smi``).
+   and after (``nvidia-smi``);
+6. times one renumbering of the fluid in cell order with its grid rebuild (``numerics.sort_every``).
 
 Speedups are against one CPU thread of the same machine, same code, same case, same number of steps.
 """
@@ -116,6 +117,19 @@ def worker(cfg: dict) -> dict:
     spmv_ms = 1e3 * (time.perf_counter() - tc) / n_it
     nnz, n_unknown = _nnz(ppe)
 
+    # one renumbering of the fluid in cell order with its grid rebuild (numerics.sort_every); the timed steps
+    # above include none unless a multiple of sort_every fell in them
+    sort_ms = None
+    if solver.n_fluid > 1:
+        for k in range(2):          # the first one compiles the gather kernels
+            solver.grid.build(solver.state.x, solver.state.active)
+            ti.sync()
+            tc = time.perf_counter()
+            solver.sort_fluid(force=True)
+            solver.grid.build(solver.state.x, solver.state.active)
+            ti.sync()
+            sort_ms = 1e3 * (time.perf_counter() - tc)
+
     # copy bandwidth of this device, and the CG iteration's bandwidth floor
     bw = _copy_bandwidth(arch, solver.real)
     s = 8 if case.precision == "f64" else 4
@@ -156,6 +170,8 @@ def worker(cfg: dict) -> dict:
         else None,
         "t_simulated": solver.t, "dt_last": info.dt if K else None,
         "render_ms_per_frame": render_ms,
+        "sort_ms": sort_ms, "sort_every": case.sort_every,
+        "sort_ms_per_step": (sort_ms / case.sort_every) if sort_ms is not None and case.sort_every else None,
     }
     return res
 
@@ -313,7 +329,9 @@ def table(results) -> str:
                         f"({r['device_bytes_per_particle']:.0f} B/particle)"
                         if r.get("device_bytes_per_particle") is not None else "")
                      + (f", render {r['render_ms_per_frame']:.0f} ms/frame ({r['N']:,} particles)"
-                        if r.get("render_ms_per_frame") else ""))
+                        if r.get("render_ms_per_frame") else "")
+                     + (f", one fluid sort {r['sort_ms']:.1f} ms ({r['sort_ms_per_step']:.3f} ms/step at "
+                        f"sort_every = {r['sort_every']})" if r.get("sort_ms_per_step") is not None else ""))
     return "\n".join(lines)
 
 

@@ -132,7 +132,7 @@ class MPSSolver:
                     self.state.v[i][a] = u[a]
 
     # -- 1b. renumbering the fluid in cell order ---------------------------------------------------------------------
-    def sort_fluid(self) -> bool:
+    def sort_fluid(self, force: bool = False) -> bool:
         """Renumber the fluid particles in the order of their grid cells (``numerics.sort_every``), so that the
         particles one cell holds, and hence every neighbour sum and CG row, read memory that lies together.
 
@@ -140,14 +140,14 @@ class MPSSolver:
         particles stay ids 0 .. n_fluid - 1 (walls and ghosts keep their ids, so the fluid-wall-ghost order and the
         PPE's rows hold), excluded ones go last.  The sort is stable (ties keep their order), so the new order is
         the same on every arch and thread count.  Every particle field moves, the pressure (the CG's warm start)
-        included.  Returns False when the fluid was already in order."""
+        included.  Returns False when the fluid was already in order (then nothing moves, unless ``force``)."""
         nf = self.n_fluid
         if nf < 2:
             return False
         cell = self.grid.particle_cell.to_numpy()[:nf]
         key = np.where(cell >= 0, cell, np.iinfo(np.int32).max)
         order = np.argsort(key, kind="stable").astype(np.int32)
-        if np.array_equal(order, np.arange(nf, dtype=np.int32)):
+        if not force and np.array_equal(order, np.arange(nf, dtype=np.int32)):
             return False
         perm = np.arange(self.N, dtype=np.int32)
         perm[:nf] = order

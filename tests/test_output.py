@@ -157,9 +157,9 @@ def _series(path):
 
 def test_checkpoint_sigkill_resume_is_bit_identical(tmp_path):
     """CPU, f64, one thread: a run killed (SIGKILL) after a checkpoint and resumed gives the uninterrupted run's
-    probe and step series bit for bit."""
+    probe and step series bit for bit.  The fluid is renumbered every 10 steps, before and after the checkpoint."""
     args = COARSE + ["--t-end", "0.3", "--precision", "f64", "--threads", "1", "--checkpoint-every", "25steps",
-                     "--quiet"]
+                     "--set", "numerics.sort_every=10", "--quiet"]
     full = tmp_path / "full"
     cli(*args, "--out", full)
     part = tmp_path / "part"
