@@ -1,6 +1,7 @@
 """The MPS time step: the eight steps of the seed paper's section III, one ``ti.kernel`` (or kernel group) each.
 
     1. neighbour search        grid.build at x^n                                   (grid.py)
+                               (every sort_every steps the fluid is renumbered in cell order, sort_fluid)
     2. explicit forces         a_i = nu <lap u>_i + g                               eq. (6)
     3. temporary velocity      u* = u^n + dt a,  x* = x^n + dt u*    (then the grid is rebuilt at x*, and the
                                collision model of Koshizuka et al. 1998 separates approaching close pairs)
@@ -155,11 +156,11 @@ class MPSSolver:
         # afresh every step) each gathered component; no field is allocated for the sort
         self.grid.cell_particles.from_numpy(perm)
         s = self.state
-        for f in [s.x, s.v, s.acc] + ([s.ap] if s.ap is not None else []):
-            for a in range(self.dim):
+        fields = [(s.field(f.name), f.components) for f in s.registry if f.name != "kind"]   # fluid kind stays
+        fields += [(f, c) for f, c in ((s.pmin, 1), (s.ap, self.dim)) if f is not None]        # optional fields
+        for f, components in fields:
+            for a in (range(components) if components > 1 else [-1]):
                 self._gather(f, a, nf)
-        for f in [s.p, s.n, s.surface, s.active] + ([s.pmin] if s.pmin is not None else []):
-            self._gather(f, -1, nf)
         return True
 
     @ti.kernel
