@@ -64,6 +64,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "re_lap": ("float", 0.0, _NONNEG),        # effective radius / l0 for the Laplacian (viscosity, PPE)
         # 0 = auto: 3.1 in 2-D (calmer free surface, see docs/method.md), 2.1 in 3-D (32 neighbours instead of 122)
         "gamma": ("float", 0.01, _UNIT),          # mixed source weight, eq. (8)
+        # largest PND deficit (n0 - n*)/n0 that eq. (8)'s PND term acts on: 1 = all (the paper's), 0 = compression
+        # only (no suction from short neighbourhoods; raises the dam-break wall pressure, costs volume: method.md)
+        "pnd_deficit_cap": ("float", 1.0, _UNIT),
         "beta_surface": ("float", 0.97, _UNIT),   # n* < beta n0 is a surface candidate
         "beta_low": ("float", 0.80, _UNIT),       # n* < beta_low n0 is always surface
         "alpha_surface": ("float", 0.9, _UNIT),   # |F| > alpha |F|0 confirms a candidate, eq. (11)-(12)
@@ -176,6 +179,7 @@ class Case:
     re_pnd: float
     re_lap: float
     gamma: float
+    pnd_deficit_cap: float
     beta_surface: float
     beta_low: float
     alpha_surface: float

@@ -4,6 +4,9 @@ Discretisation.  With the Laplacian model eq. (6), c = 2D / (n0 lambda) and W_ij
 
     c * sum_j W_ij (p_j - p_i) = (1 - gamma) rho/dt <div u*>_i - gamma rho/dt^2 (n*_i - n0)/n0        (8)
 
+``numerics.pnd_deficit_cap`` < 1 floors the PND term's (n*_i - n0)/n0 at -cap (0: it only pushes compressed particles
+apart, never sucks short neighbourhoods together; the measured trade is in docs/method.md).
+
 Unknowns are the fluid and wall particles that are not on the free surface.  Surface particles carry the Dirichlet
 value p = 0 and are *eliminated*: they add W_ij to the diagonal of row i and nothing else.  Ghost particles are left
 out of the sums (a zero-flux wall).  Dividing by -c gives the symmetric positive definite system
@@ -57,7 +60,8 @@ def ppe_rows(kind) -> int:
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
                  slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int,
-                 moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real"):
+                 moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real",
+                 deficit_cap: float = 1.0):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -66,6 +70,7 @@ class PressureSolver:
         self.rho = density
         self.g = gravity
         self.gamma = gamma
+        self.deficit_cap = float(deficit_cap)
         self.alpha_c = compressibility
         self.K = int(slots)
         self.K_lattice = int(lattice_neighbours)
@@ -131,6 +136,8 @@ class PressureSolver:
                 ti.atomic_add(self.n_unknown[None], 1)
                 div = self.ops.c_grad * self.grid.for_each_neighbour(i, self.s.x, self.ops.div_v_term, 0.0)
                 dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
+                if ti.static(self.deficit_cap < 1.0):     # numerics.pnd_deficit_cap (1 = the paper's eq. 8)
+                    dn = ti.max(dn, -self.deficit_cap)
                 rhs = (1.0 - self.gamma) * self.rho / dt * div - self.gamma * self.rho / (dt * dt) * dn
                 row = self.grid.for_each_neighbour(i, self.s.x, self._lap_row_term,
                                                    ti.Vector([0.0, 0.0], dt=self.s.real))

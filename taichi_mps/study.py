@@ -36,6 +36,7 @@ VARY_KEYS = {
     "precision": ("numerics.precision", str), "gamma": ("numerics.gamma", float),
     "courant": ("numerics.courant", float), "re_lap": ("numerics.re_lap", float),
     "re_pnd": ("numerics.re_pnd", float), "matrix_precision": ("numerics.matrix_precision", str),
+    "pnd_deficit_cap": ("numerics.pnd_deficit_cap", float),
     "arch": (None, str), "threads": (None, int),
 }
 # finest = the reference: smallest l0, dt, cg_tol; f64 over f32

@@ -201,3 +201,35 @@ def test_serial_and_parallel_cg_agree(ti64, dim):
     assert abs(it_s - it_p) <= 1
     np.testing.assert_allclose(p_s, p_p, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
     np.testing.assert_allclose(p_p, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pnd_deficit_cap_floors_only_the_suction(ti64, dim):
+    """numerics.pnd_deficit_cap: eq. (8)'s PND term acts on max((n* - n0)/n0, -cap).  On a jittered fluid block (some
+    neighbourhoods short, some packed) the source is linear in that term, so b(cap) - b(0) = K max(dn, -cap) with
+    one K for every row; packed rows (dn > 0) are the same for every cap."""
+    raw = {"geometry": {"tank": [1.2, 0.6, 1.0], "fluid": [{"min": [0.3, 0, 0], "max": [0.9, 0.6, 0.5]}]},
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "re_pnd": 2.1, "re_lap": 2.1,
+                        "collision_distance": 0.0}}
+    dt = 1e-3
+    out = {}
+    for cap in (1.0, 0.01, 0.0):
+        s = MPSSolver(resolve({**raw, "numerics": {**raw["numerics"], "pnd_deficit_cap": cap}}, dim))
+        x = s.state.x.to_numpy()
+        f = s.particles.kind == FLUID
+        x[f] += np.random.default_rng(7).normal(0.0, 0.1 * s.case.l0, (f.sum(), dim))  # some short, some packed
+        s.state.x.from_numpy(x)
+        _, b, idx = ppe_system(s, dt)
+        dn = (s.state.n.to_numpy() - s.n0) / s.n0
+        out[cap] = (b, idx, dn)
+    (b1, idx, dn), (bh, idx_h, _), (b0, idx0, _) = out[1.0], out[0.01], out[0.0]
+    assert np.array_equal(idx, idx_h) and np.array_equal(idx, idx0)
+    d = dn[idx]
+    short, packed = d < -0.02, d > 0.001
+    assert short.sum() > 5 and packed.sum() > 0
+    np.testing.assert_allclose(b1[packed], b0[packed], rtol=1e-12)           # compression is not capped
+    K = (b1[short] - b0[short]) / d[short]
+    # one constant for every row: eq. (8)'s gamma rho / dt^2 divided by the Laplacian's c (b = -RHS / c)
+    np.testing.assert_allclose(K, s.case.gamma * s.case.density / (s.ops.c_lap * dt * dt), rtol=1e-9)
+    assert np.all(b1[short] < b0[short])                                      # uncapped: suction (b < 0 side)
+    np.testing.assert_allclose((bh[short] - b0[short]) / K, -0.01, rtol=1e-9)
