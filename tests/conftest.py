@@ -23,6 +23,14 @@ def ti32():
     ti.reset()
 
 
+@pytest.fixture
+def ti_debug():
+    """Taichi on the CPU in f32 with debug=True: every field access is bounds-checked."""
+    ti.init(arch=ti.cpu, debug=True, default_fp=ti.f32, log_level=ti.ERROR, enable_fallback=False)
+    yield
+    ti.reset()
+
+
 def has_cuda() -> bool:
     try:
         ti.init(arch=ti.cuda, enable_fallback=False, log_level=ti.ERROR)

@@ -2,7 +2,6 @@
 a time step far above the Courant limit stops at once with a message naming the Courant number."""
 import numpy as np
 import pytest
-import taichi as ti
 
 from taichi_mps.config import resolve
 from taichi_mps.geometry import FLUID
@@ -11,13 +10,6 @@ from taichi_mps.solver import MPSSolver
 
 RAW = {"geometry": {"tank": [0.4, 0.2, 0.3], "headroom": 0.1, "fluid": [{"min": [0, 0, 0], "max": [0.2, 0.2, 0.15]}]},
        "numerics": {"l0": 0.02}}
-
-
-@pytest.fixture
-def ti_debug():
-    ti.init(arch=ti.cpu, debug=True, default_fp=ti.f32, log_level=ti.ERROR, enable_fallback=False)
-    yield
-    ti.reset()
 
 
 @pytest.mark.parametrize("dim", [2, 3])

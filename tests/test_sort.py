@@ -2,23 +2,15 @@
 nothing is lost or mixed up, the order is the grid's, and a sorted run is the same flow as an unsorted one."""
 import numpy as np
 import pytest
-import taichi as ti
 
 from taichi_mps.config import resolve
-from taichi_mps.geometry import FLUID, build_particles
+from taichi_mps.geometry import build_particles
 from taichi_mps.simulation import run_case
 from taichi_mps.solver import MPSSolver
 
 RAW = {"geometry": {"tank": [0.6, 0.2, 0.4], "headroom": 0.1, "fluid": [{"min": [0, 0, 0], "max": [0.3, 0.2, 0.2]}]},
        "numerics": {"l0": 0.02, "sort_every": 0}}
 FIELDS = ["x", "v", "acc", "p", "n", "surface", "active", "kind"]
-
-
-@pytest.fixture
-def ti_debug():
-    ti.init(arch=ti.cpu, debug=True, default_fp=ti.f32, log_level=ti.ERROR, enable_fallback=False)
-    yield
-    ti.reset()
 
 
 @pytest.mark.parametrize("dim", [2, 3])
