@@ -6,6 +6,7 @@ whose position is not finite is flagged inactive and counted, never written out 
 
 Build (``build``) = count particles per cell, exclusive prefix sum -> ``cell_start``, scatter particle ids into
 ``cell_particles``.  Traversal (``for_each_neighbour``) loops over the 3^D cells, bounds-checked per axis.
+``fluid_order`` turns the last build into the permutation that puts the fluid in cell order, on the device.
 """
 
 import math
@@ -29,11 +30,12 @@ class NeighbourGrid:
         if self.ncell > 2**31 - 2:
             raise MemoryError(f"grid of {self.shape} cells is too large; coarsen l0 or shrink the domain")
         self.nchunk = (self.ncell + SCAN_CHUNK - 1) // SCAN_CHUNK
+        self.nchunk_p = (max(N, 1) + SCAN_CHUNK - 1) // SCAN_CHUNK        # for scans over particle ids
         self.lo_v = ti.Vector(list(self.lo), dt=real)
         self.shape_v = ti.Vector(list(self.shape), dt=ti.i32)
         self.cell_count = ti.field(ti.i32, shape=self.ncell)
         self.cell_start = ti.field(ti.i32, shape=self.ncell + 1)
-        self.chunk_sum = ti.field(ti.i32, shape=self.nchunk + 1)
+        self.chunk_sum = ti.field(ti.i32, shape=max(self.nchunk, self.nchunk_p) + 1)
         self.cell_particles = ti.field(ti.i32, shape=max(N, 1))
         self.particle_cell = ti.field(ti.i32, shape=max(N, 1))
         self.n_excluded = ti.field(ti.i32, shape=())
@@ -100,15 +102,16 @@ class NeighbourGrid:
             self.chunk_sum[k] = s
 
     @ti.kernel
-    def _scan_totals(self):
+    def _scan_totals(self, nchunk: ti.i32):
+        # exclusive scan of the nchunk chunk totals (serial: there are n / 1024 of them); the grand total last
         ti.loop_config(serialize=True)
         for k in range(1):
             s = 0
-            for m in range(self.nchunk):
+            for m in range(nchunk):
                 t = self.chunk_sum[m]
                 self.chunk_sum[m] = s
                 s += t
-            self.chunk_sum[self.nchunk] = s
+            self.chunk_sum[nchunk] = s
 
     @ti.kernel
     def _scatter(self):
@@ -127,9 +130,91 @@ class NeighbourGrid:
         ``first_nonfinite`` holds the lowest such id, else 2**31 - 1) by this build."""
         self._count(x, active)
         self._scan_chunks()
-        self._scan_totals()
+        self._scan_totals(self.nchunk)
         self._scatter()
         return self.n_newly_excluded[None]
+
+    # -- the fluid in cell order -----------------------------------------------------------------------------------
+    @ti.kernel
+    def _scan_local(self, f: ti.template(), n: ti.i32):
+        # in-place exclusive scan of f[0:n] inside each chunk of SCAN_CHUNK (one thread per chunk), totals to chunk_sum
+        for k in range((n + SCAN_CHUNK - 1) // SCAN_CHUNK):
+            s = 0
+            for c in range(k * SCAN_CHUNK, ti.min((k + 1) * SCAN_CHUNK, n)):
+                t = f[c]
+                f[c] = s
+                s += t
+            self.chunk_sum[k] = s
+
+    @ti.kernel
+    def _scan_add(self, f: ti.template(), n: ti.i32):
+        for c in range(n):
+            f[c] += self.chunk_sum[c // SCAN_CHUNK]
+
+    def _exclusive_scan(self, f, n: int) -> int:
+        """f[0:n] <- its exclusive prefix sum, on the device; returns the total."""
+        self._scan_local(f, n)
+        self._scan_totals((n + SCAN_CHUNK - 1) // SCAN_CHUNK)
+        self._scan_add(f, n)
+        return int(self.chunk_sum[(n + SCAN_CHUNK - 1) // SCAN_CHUNK])
+
+    @ti.kernel
+    def _count_fluid(self, nf: ti.i32):
+        for c in range(self.ncell):
+            m = 0
+            for k in range(self.cell_start[c], self.cell_start[c + 1]):
+                if self.cell_particles[k] < nf:
+                    m += 1
+            self.cell_count[c] = m
+
+    @ti.kernel
+    def _place_bucketed(self, nf: ti.i32):
+        # new id of bucketed fluid particle i = fluid before its cell + fluid of lower id in its cell.  Thread i
+        # reads only its own particle_cell entry before overwriting it with the new id.
+        for i in range(nf):
+            cid = self.particle_cell[i]
+            if cid >= 0:
+                r = 0
+                for k in range(self.cell_start[cid], self.cell_start[cid + 1]):
+                    if self.cell_particles[k] < i:
+                        r += 1
+                self.particle_cell[i] = self.cell_count[cid] + r
+
+    @ti.kernel
+    def _flag_unbucketed(self, nf: ti.i32):
+        for i in range(nf):
+            self.cell_particles[i] = 1 if self.particle_cell[i] < 0 else 0
+
+    @ti.kernel
+    def _place_unbucketed(self, nf: ti.i32, n_bucketed: ti.i32):
+        for i in range(nf):
+            if self.particle_cell[i] < 0:
+                self.particle_cell[i] = n_bucketed + self.cell_particles[i]
+
+    @ti.kernel
+    def _invert(self, nf: ti.i32) -> ti.i32:
+        moved = 0
+        for i in range(nf):
+            self.cell_particles[self.particle_cell[i]] = i
+            if self.particle_cell[i] != i:
+                moved += 1
+        return moved
+
+    def fluid_order(self, nf: int) -> int:
+        """From the last ``build``: leave in ``cell_particles[0:nf]`` the permutation ``perm`` such that fluid
+        particle ``perm[k]`` becomes particle ``k`` when the fluid (ids 0 .. nf - 1) is renumbered in cell order:
+        by cell, ties by id (a stable sort, the same on every arch and thread count), the excluded ones last by
+        id.  Everything stays on the device: counting the fluid per cell, two exclusive scans and a rank inside
+        each cell.  Returns how many fluid particles change id.  Destroys the build (``cell_count``,
+        ``cell_particles``, ``particle_cell``): rebuild after."""
+        self._count_fluid(nf)
+        n_bucketed = self._exclusive_scan(self.cell_count, self.ncell)
+        self._place_bucketed(nf)
+        if n_bucketed < nf:
+            self._flag_unbucketed(nf)
+            self._exclusive_scan(self.cell_particles, nf)
+            self._place_unbucketed(nf, n_bucketed)
+        return int(self._invert(nf))
 
     # -- traversal -------------------------------------------------------------------------------------------
     @ti.func

@@ -145,16 +145,10 @@ class MPSSolver:
         nf = self.n_fluid
         if nf < 2:
             return False
-        cell = self.grid.particle_cell.to_numpy()[:nf]
-        key = np.where(cell >= 0, cell, np.iinfo(np.int32).max)
-        order = np.argsort(key, kind="stable").astype(np.int32)
-        if not force and np.array_equal(order, np.arange(nf, dtype=np.int32)):
+        # the permutation, computed on the device into the grid's particle list (rebuilt next); the CG's
+        # direction d (assembled afresh every step) holds each gathered component: no field is allocated
+        if self.grid.fluid_order(nf) == 0 and not force:
             return False
-        perm = np.arange(self.N, dtype=np.int32)
-        perm[:nf] = order
-        # scratch: the grid's particle list (rebuilt next) holds the permutation, the CG's direction d (assembled
-        # afresh every step) each gathered component; no field is allocated for the sort
-        self.grid.cell_particles.from_numpy(perm)
         s = self.state
         fields = [(s.field(f.name), f.components) for f in s.registry if f.name != "kind"]   # fluid kind stays
         fields += [(f, c) for f, c in ((s.pmin, 1), (s.ap, self.dim)) if f is not None]        # optional fields

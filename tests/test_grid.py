@@ -82,3 +82,33 @@ def test_rebuild_after_leaving(ti64):
     assert grid.build(x, active) == 5
     assert grid.build(x, active) == 0  # counted once
     assert grid.n_excluded[None] == 5
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_fluid_order_is_a_stable_sort_by_cell(ti_debug, dim):
+    """grid.fluid_order (on the device, bounds-checked here) gives exactly numpy's stable argsort of the fluid's
+    cells, the excluded particles last by id, over more than one scan chunk of cells and of particles."""
+    rng = np.random.default_rng(7)
+    n, nf = 3000, 2500                                       # ids >= nf play walls: never moved, never ranked
+    lo, hi, h = np.zeros(dim), np.ones(dim), (0.02 if dim == 2 else 0.08)
+    pts = rng.uniform(-0.02, 1.02, size=(n, dim)).astype(np.float32)   # some outside: excluded
+    x = ti.Vector.field(dim, ti.f32, shape=n)
+    x.from_numpy(pts)
+    active = ti.field(ti.i32, shape=n)
+    active.fill(1)
+    grid = NeighbourGrid(dim, n, lo, hi, h, ti.f32)
+    assert grid.ncell > 1024 and nf > 1024                   # both scans span several chunks
+    grid.build(x, active)
+    cell = grid.particle_cell.to_numpy()[:nf]
+    assert (cell < 0).sum() > 10
+    key = np.where(cell >= 0, cell, np.iinfo(np.int32).max)
+    expected = np.argsort(key, kind="stable")
+    moved = grid.fluid_order(nf)
+    perm = grid.cell_particles.to_numpy()[:nf]
+    assert np.array_equal(perm, expected)
+    assert moved == int((expected != np.arange(nf)).sum())
+    # applied, the fluid is in cell order; a second pass finds nothing to move
+    x.from_numpy(np.concatenate([pts[:nf][perm], pts[nf:]]))
+    active.fill(1)
+    grid.build(x, active)
+    assert grid.fluid_order(nf) == 0
