@@ -65,4 +65,38 @@ pico)  # under 3 minutes of budget: the paper's size on the card first, then the
   timeout 100 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 1 \
      --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt" ;;
+reduce)  # the CG's dot products before/after per-block partial sums, then the arch comparison with them (~7 min)
+  w=/tmp/w; mkdir -p $w
+  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 120 python3 scripts/cg_probe.py 0.01 old micro 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-old.txt
+  timeout 90 python3 scripts/cg_probe.py 0.01 new 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-new.txt
+  timeout 200 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
+     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 100 --out $w/bench-l0_0.01-f32 2>&1 | grep -v "^\[Taichi\]"
+  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
+     --out $w/bench-l0_0.0045-f32 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
+     --out $w/bench-l0_0.01-f64 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
+     --steps 10 --out $w/bench-l0_0.01-f32-f16matrix 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
+     --out $w/bench-l0_0.02-f32 2>&1 | grep -v "^\[Taichi\]"
+  tar czf "$out/results.tgz" -C $w . ;;
+final)  # after the reduction fix: the figures of README / docs/performance.md in one call (~4 min)
+  w=/tmp/w; mkdir -p $w
+  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 60 python3 scripts/cg_probe.py 0.01 new 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-new.txt
+  timeout 200 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
+     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 100 --out $w/bench-l0_0.01-f32 2>&1 | grep -v "^\[Taichi\]"
+  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 16 \
+     --out $w/bench-l0_0.0045-f32 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
+     --out $w/bench-l0_0.01-f64 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
+     --steps 10 --out $w/bench-l0_0.01-f32-f16matrix 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
+     --out $w/bench-l0_0.02-f32 2>&1 | grep -v "^\[Taichi\]"
+  d=$w/dambreak3d-0.02
+  timeout 100 python3 -m taichi_mps dambreak --arch cuda --l0 0.02 --out $d --quiet --render --set render.interval=0.1 \
+    2>&1 | tail -8 | tee "$out/run-0.02.txt"
+  tar czf "$out/results.tgz" -C $w . ;;
 esac

@@ -97,17 +97,14 @@ def worker(cfg: dict) -> dict:
     # bare CG iterations and one SpMV on the last assembled matrix
     ppe = solver.ppe
     ppe._cg_init()
-    ppe._cg_matvec()        # compile the parallel CG kernels first (a serial-CG run never used them)
-    ppe._cg_update()
-    ppe._cg_direction()
+    ppe.iterate(2)          # compile the parallel CG kernels first (a serial-CG run never used them)
     ppe._cg_init()
     ti.sync()
     n_it = cfg.get("cg_iters", 50)
     tc = time.perf_counter()
-    for _ in range(n_it):
-        ppe._cg_matvec()
-        ppe._cg_update()
-        ppe._cg_direction()
+    for k in range(0, n_it, ppe.check_every):      # as the solve runs them: |r|^2 every check_every iterations
+        ppe.iterate(min(ppe.check_every, n_it - k))
+        ppe.rr[None]
     ti.sync()
     bare_iter_ms = 1e3 * (time.perf_counter() - tc) / n_it
     tc = time.perf_counter()

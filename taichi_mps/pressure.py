@@ -21,7 +21,9 @@ vectors are not allocated for ghost particles, which are never unknowns.
 
 CG: Jacobi preconditioner (z = r / diag, formed where it is used, never stored), warm start from the last pressure,
 relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot
-products accumulated in f64), residual read by the host only every ``check_every`` iterations.  Non-unknown entries
+products accumulated in f64), residual read by the host only every ``check_every`` iterations.  On a GPU the dot
+products go through per-block partial sums (``block_partials``): an f64 sum that every row adds to one 0-D field
+serialises on that one address (measured on an H100: see docs/performance.md).  Non-unknown entries
 of every CG vector stay 0, so the iteration acts on the unknowns' subspace only.
 """
 
@@ -44,6 +46,10 @@ class SolveStats:
     max_row: int = 0      # off-diagonal entries of the fullest row (slots it needs)
 
 
+PARTIAL_SHIFT = 5        # rows per partial sum of a GPU dot product: 2**5, one warp
+FOLD_CHUNK = 32          # partial sums one thread of the fold adds up before its single atomic add
+
+
 class NeighbourOverflow(RuntimeError):
     pass
 
@@ -61,7 +67,7 @@ class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
                  slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int,
                  moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real",
-                 deficit_cap: float = 1.0):
+                 deficit_cap: float = 1.0, block_partials: bool = False):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -92,6 +98,11 @@ class PressureSolver:
         self.tank_acc = ti.Vector.field(state.dim, real, shape=()) if moving_tank else None  # its acceleration
         for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta"):
             setattr(self, name, ti.field(ti.f64, shape=()))
+        # GPU dot products: rows add into partial[slot, i >> shift], then one fold per kernel (zeroing it)
+        self.block_partials = bool(block_partials)
+        self.shift = PARTIAL_SHIFT
+        self.n_partial = (R >> self.shift) + 1
+        self.partial = ti.field(ti.f64, shape=(3, self.n_partial)) if self.block_partials else None
         self.serial = None
         if serial:  # the whole solve in one launch (small problems on the CPU), see cg_serial.py
             from .cg_serial import SerialCG
@@ -211,6 +222,27 @@ class PressureSolver:
         if self.unknown[i]:
             self.d[i] = self.precondition(i, self.r[i]) + bt * self.d[i]
 
+    @ti.func
+    def _add(self, target: ti.template(), slot: ti.template(), i, v):
+        """target += v for row i: directly into the 0-D field, or (block_partials) into row i's partial sum."""
+        if ti.static(self.block_partials):
+            self.partial[slot, i >> ti.static(self.shift)] += v
+        else:
+            target[None] += v
+
+    @ti.func
+    def _fold(self, target: ti.template(), slot: ti.template()):
+        """target += the partial sums of ``slot``, which are zeroed for the next kernel (block_partials only).  This
+        is a top-level loop of its own, so it runs after the rows' loop has finished; each thread adds FOLD_CHUNK
+        partials, so the one 0-D field takes n_partial / FOLD_CHUNK atomic adds."""
+        if ti.static(self.block_partials):
+            for c in range((self.n_partial + FOLD_CHUNK - 1) // FOLD_CHUNK):
+                acc = ti.cast(0.0, ti.f64)
+                for b in range(c * FOLD_CHUNK, ti.min((c + 1) * FOLD_CHUNK, self.n_partial)):
+                    acc += self.partial[slot, b]
+                    self.partial[slot, b] = 0.0
+                target[None] += acc
+
     @ti.kernel
     def _cg_init(self):
         self.bb[None] = 0.0
@@ -218,29 +250,39 @@ class PressureSolver:
         self.rr[None] = 0.0
         for i in self.r:
             c = self._init_row(i)
-            self.bb[None] += c[0]
-            self.rz_new[None] += c[1]
-            self.rr[None] += c[2]
+            self._add(self.bb, 0, i, c[0])
+            self._add(self.rz_new, 1, i, c[1])
+            self._add(self.rr, 2, i, c[2])
+        self._fold(self.bb, 0)
+        self._fold(self.rz_new, 1)
+        self._fold(self.rr, 2)
 
     @ti.kernel
     def _cg_matvec(self):
         self.rz[None] = self.rz_new[None]
         self.pq[None] = 0.0
         for i in self.d:
-            self.pq[None] += self._matvec_row(i)
+            self._add(self.pq, 0, i, self._matvec_row(i))
+        self._fold(self.pq, 0)
 
     @ti.kernel
-    def _cg_update(self):
+    def _cg_update(self, with_rr: ti.template()):
+        """p += alpha d, r -= alpha q, and r.z; |r|^2 only ``with_rr`` (the iterations whose residual the host reads)."""
         a = ti.cast(0.0, ti.f64)
         if self.pq[None] != 0.0:
             a = self.rz[None] / self.pq[None]
         self.alpha[None] = a
         self.rz_new[None] = 0.0
-        self.rr[None] = 0.0
+        if ti.static(with_rr):
+            self.rr[None] = 0.0
         for i in self.d:
             c = self._update_row(i, ti.cast(self.alpha[None], self.s.real))
-            self.rz_new[None] += c[0]
-            self.rr[None] += c[1]
+            self._add(self.rz_new, 0, i, c[0])
+            if ti.static(with_rr):
+                self._add(self.rr, 1, i, c[1])
+        self._fold(self.rz_new, 0)
+        if ti.static(with_rr):
+            self._fold(self.rr, 1)
 
     @ti.kernel
     def _cg_direction(self):
@@ -257,6 +299,14 @@ class PressureSolver:
             if self.unknown[i]:
                 self.s.p[i] = 0.0
 
+    def iterate(self, n: int):
+        """n parallel CG iterations (three kernels each); |r|^2 is reduced in the last one only, the one the host
+        reads next."""
+        for k in range(n):
+            self._cg_matvec()
+            self._cg_update(1 if k == n - 1 else 0)
+            self._cg_direction()
+
     def cg(self) -> SolveStats:
         """Solve A p = b in place in ``state.p`` (warm start from its current values)."""
         if self.serial is not None:
@@ -270,11 +320,9 @@ class PressureSolver:
         rr = self.rr[None]
         it = 0
         while rr > target and it < self.max_iter:
-            for _ in range(min(self.check_every, self.max_iter - it)):
-                self._cg_matvec()
-                self._cg_update()
-                self._cg_direction()
-                it += 1
+            n = min(self.check_every, self.max_iter - it)
+            self.iterate(n)
+            it += n
             rr = self.rr[None]
             if not math.isfinite(rr):
                 break

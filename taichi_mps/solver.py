@@ -99,7 +99,8 @@ class MPSSolver:
                                   case.cg_max_iter, check,
                                   moving_tank=case.motion is not None,
                                   serial=(not arch_is_gpu) and self.N <= case.cg_serial_below,
-                                  matrix_precision=case.matrix_precision, deficit_cap=case.pnd_deficit_cap)
+                                  matrix_precision=case.matrix_precision, deficit_cap=case.pnd_deficit_cap,
+                                  block_partials=arch_is_gpu)
         g = [0.0] * self.dim
         g[-1] = -case.gravity
         self.g_vec = ti.Vector(g, dt=self.real)
