@@ -22,8 +22,8 @@ vectors are not allocated for ghost particles, which are never unknowns.
 CG: Jacobi preconditioner (z = r / diag, formed where it is used, never stored), warm start from the last pressure,
 relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot
 products accumulated in f64), residual read by the host only every ``check_every`` iterations.  On a GPU the dot
-products go through per-block partial sums (``block_partials``): an f64 sum that every row adds to one 0-D field
-serialises on that one address (measured on an H100: see docs/performance.md).  Non-unknown entries
+products go through partial sums of 32 rows, one warp (``block_partials``): an f64 sum that every row adds to one
+0-D field serialises on that one address (28x slower CG iterations, measured on an H100: docs/performance.md).  Non-unknown entries
 of every CG vector stay 0, so the iteration acts on the unknowns' subspace only.
 """
 
