@@ -115,7 +115,7 @@ class MPSSolver:
         self.t = 0.0
         self.step_count = 0
         self.timer = PhaseTimer()
-        self._reduce = ti.field(ti.f64, shape=())
+        self._reduce = ti.field(ti.i32, shape=())   # the max speed's f32 bits (_max_speed)
         self.motion = case.motion
         self.x0 = None
         if self.motion is not None:  # reference positions of the solid particles (only a moving tank has them)
@@ -300,20 +300,24 @@ class MPSSolver:
 
     # -- reductions ----------------------------------------------------------------------------------------------------
     @ti.kernel
-    def _max_speed(self) -> ti.f64:
-        """max |u| over active fluid particles; a non-finite velocity counts as 1e300."""
-        self._reduce[None] = 0.0
+    def _max_speed(self) -> ti.f32:
+        """max |u| over active fluid particles; a non-finite (or f32-overflowing) velocity counts as 3e38.  The max
+        is taken over the i32 bit patterns of the f32 speeds, which order as the speeds do (they are >= 0): an
+        integer atomic max is native everywhere, where an f64 one into a single address serialises on a GPU
+        (docs/performance.md).  2-core CPU, 712,800 speeds: 0.81 ms against 2.24 ms in f64."""
+        self._reduce[None] = 0
         for i in self.state.v:
             if self.state.kind[i] == FLUID and self.state.active[i]:
-                s = ti.cast(self.state.v[i].norm(), ti.f64)
-                if not (s < 1e300):
-                    s = 1e300
-                ti.atomic_max(self._reduce[None], s)
-        return self._reduce[None]
+                s = self.state.v[i].norm()
+                s32 = ti.cast(3.0e38, ti.f32)
+                if s < 3.0e38:          # false for NaN and inf
+                    s32 = ti.cast(s, ti.f32)
+                ti.atomic_max(self._reduce[None], ti.bit_cast(s32, ti.i32))
+        return ti.bit_cast(self._reduce[None], ti.f32)
 
     def max_speed(self) -> float:
         v = float(self._max_speed())
-        return v if v < 1e300 else math.nan
+        return v if v < 3.0e38 else math.nan
 
     # -- the step -------------------------------------------------------------------------------------------------------
     def choose_dt(self, vmax: float) -> float:

@@ -75,3 +75,25 @@ def test_checkpoint_from_another_particle_order_is_refused(ti32, tmp_path):
     arrays["kind"] = arrays["kind"][::-1].copy()        # the same particles in another order
     with pytest.raises(CaseError, match="another order"):
         ckpt.restore(s, arrays, meta)
+
+
+def test_max_speed_is_exact_and_flags_non_finite(ti_debug):
+    """The max speed (taken over the f32 bit patterns of the speeds) is the exact max over active fluid particles,
+    ignores walls and excluded particles, and turns a NaN or infinite velocity into NaN (the blow-up check)."""
+    s = MPSSolver(resolve(RAW, 2))
+    nf = s.n_fluid
+    rng = np.random.default_rng(5)
+    v = np.zeros((s.N, 2), np.float32)
+    v[:nf] = rng.normal(0, 1.0, (nf, 2))
+    v[nf] = [1e3, 0]                                          # a wall particle: not counted
+    act = s.state.active.to_numpy()
+    v[7], act[7] = [500.0, 0], 0                              # an excluded fluid particle: not counted
+    s.state.v.from_numpy(v)
+    s.state.active.from_numpy(act)
+    expected = np.linalg.norm(v[:nf][act[:nf] == 1], axis=1).max()
+    assert s.max_speed() == pytest.approx(float(expected), rel=1e-6)
+    for bad in (np.nan, np.inf):
+        w = v.copy()
+        w[3] = [bad, 0]
+        s.state.v.from_numpy(w)
+        assert np.isnan(s.max_speed())
