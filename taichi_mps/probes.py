@@ -20,6 +20,9 @@ import taichi as ti
 
 from .geometry import FLUID
 
+DIAG_SHIFT = 5           # particles per partial sum of the diagnostics on a GPU: 2**5, one warp
+FOLD_CHUNK = 32
+
 
 @ti.data_oriented
 class ProbeSet:
@@ -34,6 +37,11 @@ class ProbeSet:
         self._sum = ti.field(ti.f64, shape=())
         self._cnt = ti.field(ti.i32, shape=())
         self._max = ti.field(ti.f64, shape=())
+        # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (pressure.py)
+        self.partials = bool(getattr(solver.ppe, "block_partials", False))
+        self.n_part = (self.s.N >> DIAG_SHIFT) + 1
+        self._diag = ti.Vector.field(6, ti.f64, shape=()) if self.partials else None
+        self._diag_part = ti.Vector.field(6, ti.f64, shape=self.n_part) if self.partials else None
 
     def _pad(self, pos):
         v = list(pos) + [0.0] * (3 - len(pos))
@@ -98,16 +106,35 @@ class ProbeSet:
         na = ti.cast(0.0, ti.f64)
         nsum = ti.cast(0.0, ti.f64)
         ni = ti.cast(0.0, ti.f64)
-        for i in self.s.x:
-            if self.s.active[i] and self.s.kind[i] == FLUID:
-                ke += 0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64)
-                pe += gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64)
-                ns += ti.cast(self.s.surface[i], ti.f64)
-                na += 1.0
-                if self.s.surface[i] == 0:
-                    nsum += ti.cast(self.s.n[i], ti.f64)
-                    ni += 1.0
-        return ti.Vector([ke, pe, ns, na, nsum, ni])
+        if ti.static(not self.partials):
+            for i in self.s.x:
+                if self.s.active[i] and self.s.kind[i] == FLUID:
+                    ke += 0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64)
+                    pe += gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64)
+                    ns += ti.cast(self.s.surface[i], ti.f64)
+                    na += 1.0
+                    if self.s.surface[i] == 0:
+                        nsum += ti.cast(self.s.n[i], ti.f64)
+                        ni += 1.0
+        out = ti.Vector([ke, pe, ns, na, nsum, ni])
+        if ti.static(self.partials):
+            self._diag[None] = ti.Vector.zero(ti.f64, 6)
+            for i in self.s.x:
+                if self.s.active[i] and self.s.kind[i] == FLUID:
+                    interior = ti.cast(1 - self.s.surface[i], ti.f64)
+                    self._diag_part[i >> DIAG_SHIFT] += ti.Vector([
+                        0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64),
+                        gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64),
+                        ti.cast(self.s.surface[i], ti.f64), 1.0,
+                        interior * ti.cast(self.s.n[i], ti.f64), interior])
+            for c in range((self.n_part + FOLD_CHUNK - 1) // FOLD_CHUNK):
+                acc = ti.Vector.zero(ti.f64, 6)
+                for b in range(c * FOLD_CHUNK, ti.min((c + 1) * FOLD_CHUNK, self.n_part)):
+                    acc += self._diag_part[b]
+                    self._diag_part[b] = ti.Vector.zero(ti.f64, 6)
+                self._diag[None] += acc
+            out = self._diag[None]
+        return out
 
     DIAGNOSTICS = ("kinetic_energy", "potential_energy", "fluid_volume", "surface_particles", "excluded_particles")
     DIAGNOSTIC_UNITS = {"kinetic_energy": "J (per m in 2-D)", "potential_energy": "J (per m in 2-D)",

@@ -102,3 +102,31 @@ def test_volume_diagnostic_sees_compression(ti64):
     s.pnd()
     v1 = probes.diagnostics()[2]
     assert 0.005 < 1 - v1 / v0 < 0.02, v1 / v0
+
+
+def test_diagnostics_gpu_form_matches(ti64):
+    """The diagnostics as built for a GPU (per-warp partial sums, folded) give the CPU form's sums, run here on the
+    CPU: energies, volume and counts of a stirred 2-D dam break with surface particles and one excluded particle."""
+    case = load_case("dambreak", dim=2)
+    out = {}
+    for gpu in (False, True):
+        s = MPSSolver(case, arch_is_gpu=gpu)
+        probes = ProbeSet(s, case.probes)
+        assert probes.partials == gpu and (not gpu or probes.n_part > 40)
+        rng = np.random.default_rng(11)
+        v = np.zeros((s.N, 2))
+        v[: s.n_fluid] = rng.normal(0, 1.0, (s.n_fluid, 2))
+        s.state.v.from_numpy(v)
+        v = s.state.v.to_numpy().astype(np.float64)             # as stored (f32 here)
+        act = s.state.active.to_numpy()
+        act[3] = 0
+        s.state.active.from_numpy(act)
+        s.grid.build(s.state.x, s.state.active)
+        s.pnd()
+        s.detect_surface(case.beta_low, case.beta_surface, case.alpha_surface * s.f0)
+        assert 0 < s.state.surface.to_numpy()[: s.n_fluid].sum() < s.n_fluid
+        out[gpu] = (probes.diagnostics(), probes.diagnostics())    # twice: the partials are zeroed after use
+        ke = 0.5 * case.density * case.l0 ** 2 * (v[: s.n_fluid][act[: s.n_fluid] == 1] ** 2).sum()
+        assert out[gpu][0][0] == pytest.approx(ke, rel=1e-6)                 # |u|^2 is formed in f32
+    for k in range(2):
+        np.testing.assert_allclose(out[True][k], out[False][0], rtol=1e-12)
