@@ -37,6 +37,7 @@ class ProbeSet:
         self._sum = ti.field(ti.f64, shape=())
         self._cnt = ti.field(ti.i32, shape=())
         self._max = ti.field(ti.f64, shape=())
+        self._imax = ti.field(ti.i32, shape=())       # f32 bits of the front's distance (_front)
         # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (pressure.py)
         self.partials = bool(getattr(solver.ppe, "block_partials", False))
         self.n_part = (self.s.N >> DIAG_SHIFT) + 1
@@ -87,14 +88,23 @@ class ProbeSet:
         return out
 
     @ti.kernel
-    def _front(self, axis: ti.i32, min_nb: ti.i32) -> ti.f64:
-        self._max[None] = -1e30
+    def _front(self, axis: ti.i32, min_nb: ti.i32, lo: ti.f64) -> ti.f64:
+        """Furthest centre along ``axis`` of a fluid particle with >= min_nb fluid neighbours; -1e30 if none.  The
+        max is an integer atomic max over the f32 bits of x - lo >= 0 (lo: the grid's lower corner on that axis; a
+        bucketed particle lies inside the grid),
+        which order as the distances do: native on every arch, where an f64 max into one address serialises on a
+        GPU.  The f32 distance costs at most 2.4e-7 m in a tank up to 4 m long."""
+        self._imax[None] = -1
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
                 nb = self.grid.for_each_neighbour(i, self.s.x, self._fluid_nb, 0)
                 if nb >= min_nb:
-                    ti.atomic_max(self._max[None], ti.cast(self.s.x[i][axis], ti.f64))
-        return self._max[None]
+                    d = ti.cast(ti.max(ti.cast(self.s.x[i][axis], ti.f64) - lo, 0.0), ti.f32)
+                    ti.atomic_max(self._imax[None], ti.bit_cast(d, ti.i32))
+        out = ti.cast(-1e30, ti.f64)
+        if self._imax[None] >= 0:
+            out = ti.cast(ti.bit_cast(self._imax[None], ti.f32), ti.f64) + lo
+        return out
 
     @ti.kernel
     def _energies(self, gravity: ti.f64) -> ti.types.vector(6, ti.f64):
@@ -171,7 +181,7 @@ class ProbeSet:
                 z = self._wave_gauge(pos[0], pos[1], p.radius * self.l0)
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
-                x = self._front(p.axis, p.min_neighbours)
+                x = self._front(p.axis, p.min_neighbours, float(self.grid.lo[p.axis]))
                 if x > -1e29:
                     # measured from the (moving) upstream wall; a particle pressed against the far wall cannot put
                     # the front past the wall's inner face
