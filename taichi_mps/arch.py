@@ -45,3 +45,26 @@ def _can_load(name: str) -> bool:
         return True
     except OSError:
         return False
+
+
+def provenance() -> dict:
+    """What produced a result: taichi_mps's version and git commit (when run from a git checkout, else None), and
+    Taichi's version.  Recorded in summary.json and bench.json so that a figure names its code."""
+    import pathlib
+    import subprocess
+
+    from . import __version__
+    commit = None
+    root = pathlib.Path(__file__).resolve().parent.parent
+    if (root / ".git").exists():
+        try:
+            out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                                 text=True, timeout=5)
+            commit = out.stdout.strip() or None
+            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                   capture_output=True, text=True, timeout=5).stdout.strip()
+            if commit and dirty:
+                commit += "+modified"
+        except (OSError, subprocess.SubprocessError):
+            commit = None
+    return {"taichi_mps": __version__, "git_commit": commit, "taichi": ".".join(map(str, ti.__version__))}

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .arch import provenance
 from .memory import solver_bytes
 
 
@@ -148,7 +149,7 @@ def worker(cfg: dict) -> dict:
     res = {
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
         "threads": cfg.get("threads") if arch == "cpu" else None,
-        "device": gpu_name if arch == "cuda" else _cpu_name(),
+        "device": gpu_name if arch == "cuda" else _cpu_name(), "code": provenance(),
         "particles": solver.counts(), "N": N, "unknowns": n_unknown, "ppe_rows": ppe.rows,
         "ppe_nonzeros_offdiag": nnz, "ppe_row_max": int(ppe.max_row[None]), "ppe_row_slots": ppe.K,
         "steps": K, "warmup_steps": cfg["warmup"], "setup_s": setup, "warmup_s": warm_s,
@@ -319,6 +320,9 @@ def table(results) -> str:
     devs = sorted({f"{r['arch']}: {r['device']}" for r in ok})
     for d in devs:
         lines.append(f"device {d}")
+    if ok and ok[0].get("code"):
+        c = ok[0]["code"]
+        lines.append(f"code: taichi_mps {c['taichi_mps']} (git {c['git_commit'] or 'unknown'}), Taichi {c['taichi']}")
     for r in ok:
         lines.append(f"{r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''}: copy bandwidth "
                      f"{r['copy_bandwidth_GBs']:.0f} GB/s, CG iteration moves {r['cg_iteration_bytes'] / 1e6:.1f} MB"

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint as ckpt
+from .arch import provenance
 from .config import Case
 from .memory import solver_bytes
 from .output import ProbeWriter, SnapshotWriter, pad3, write_case, write_json_atomic
@@ -244,7 +245,7 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
     nbytes = solver_bytes(solver)
     s = {
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
-        "host": platform.node(), "processor": platform.processor() or platform.machine(),
+        "host": platform.node(), "processor": platform.processor() or platform.machine(), "code": provenance(),
         "status": status, "message": message,
         "t": solver.t, "t_end": t_end, "steps": solver.step_count, "steps_this_session": steps_here,
         "particles": counts, "excluded_particles": solver.excluded,

@@ -35,6 +35,8 @@ def test_cli_dambreak_writes_outputs(tmp_path):
     summ = json.loads((out / "summary.json").read_text())
     assert summ["status"] == "ok" and summ["steps"] > 5
     assert set(summ["particles"]) == {"fluid", "wall", "ghost", "total"}
+    import taichi_mps
+    assert summ["code"]["taichi_mps"] == taichi_mps.__version__ and summ["code"]["taichi"].count(".") == 2
     assert (out / "case.toml").exists()
     with h5py.File(out / "probes.h5") as f:
         assert set(f.keys()) == {"time", "P1", "H1", "front", "kinetic_energy", "potential_energy", "fluid_volume",

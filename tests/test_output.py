@@ -148,6 +148,7 @@ def test_bench_smoke(tmp_path):
                                    "surface_detection", "ppe_solve", "pressure_gradient", "update"}
     assert r0["field_bytes_per_particle"] > 100
     assert (tmp_path / "b" / "bench.png").exists() and "ms/step" in r.stdout
+    assert r0["code"]["taichi"] and "code: taichi_mps" in r.stdout      # the figures name their code
 
 
 def _series(path):
