@@ -1,4 +1,6 @@
 """Taichi start-up for entry points (CLI, benchmarks, tests).  Library modules never call ``ti.init``."""
+import functools
+
 import taichi as ti
 
 
@@ -47,9 +49,19 @@ def _can_load(name: str) -> bool:
         return False
 
 
+@functools.lru_cache(maxsize=1)
+def _provenance() -> tuple:
+    return tuple(_find_provenance().items())
+
+
 def provenance() -> dict:
     """What produced a result: taichi_mps's version and git commit (when run from a git checkout, else None), and
-    Taichi's version.  Recorded in summary.json and bench.json so that a figure names its code."""
+    Taichi's version.  Recorded in summary.json and bench.json so that a figure names its code.  Looked up once per
+    process (summary.json is rewritten at every flush)."""
+    return dict(_provenance())
+
+
+def _find_provenance() -> dict:
     import pathlib
     import subprocess
 
