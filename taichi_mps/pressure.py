@@ -22,8 +22,8 @@ vectors are not allocated for ghost particles, which are never unknowns.
 CG: Jacobi preconditioner (z = r / diag, formed where it is used, never stored), warm start from the last pressure,
 relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot
 products accumulated in f64), residual read by the host only every ``check_every`` iterations.  On a GPU the dot
-products go through partial sums of 32 rows, one warp (``block_partials``): an f64 sum that every row adds to one
-0-D field serialises on that one address (28x slower CG iterations, measured on an H100: docs/performance.md).  Non-unknown entries
+products go through partial sums of 32 rows, one warp (``block_partials``, reduce.py): an f64 sum that every row
+adds to one 0-D field serialises on that one address (28x slower CG iterations, measured on an H100).  Non-unknown entries
 of every CG vector stay 0, so the iteration acts on the unknowns' subspace only.
 """
 
@@ -35,6 +35,7 @@ import taichi as ti
 
 from .geometry import GHOST
 from .operators import weight
+from .reduce import PartialSums
 
 
 @dataclass
@@ -44,10 +45,6 @@ class SolveStats:
     converged: bool
     unknowns: int
     max_row: int = 0      # off-diagonal entries of the fullest row (slots it needs)
-
-
-PARTIAL_SHIFT = 5        # rows per partial sum of a GPU dot product: 2**5, one warp
-FOLD_CHUNK = 32          # partial sums one thread of the fold adds up before its single atomic add
 
 
 class NeighbourOverflow(RuntimeError):
@@ -98,11 +95,9 @@ class PressureSolver:
         self.tank_acc = ti.Vector.field(state.dim, real, shape=()) if moving_tank else None  # its acceleration
         for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta"):
             setattr(self, name, ti.field(ti.f64, shape=()))
-        # GPU dot products: rows add into partial[slot, i >> shift], then one fold per kernel (zeroing it)
+        # GPU dot products: up to three sums per kernel through per-warp partial sums (reduce.py)
         self.block_partials = bool(block_partials)
-        self.shift = PARTIAL_SHIFT
-        self.n_partial = (R >> self.shift) + 1
-        self.partial = ti.field(ti.f64, shape=(3, self.n_partial)) if self.block_partials else None
+        self.partials = PartialSums(R, slots=3) if self.block_partials else None
         self.serial = None
         if serial:  # the whole solve in one launch (small problems on the CPU), see cg_serial.py
             from .cg_serial import SerialCG
@@ -226,22 +221,15 @@ class PressureSolver:
     def _add(self, target: ti.template(), slot: ti.template(), i, v):
         """target += v for row i: directly into the 0-D field, or (block_partials) into row i's partial sum."""
         if ti.static(self.block_partials):
-            self.partial[slot, i >> ti.static(self.shift)] += v
+            self.partials.add(slot, i, v)
         else:
             target[None] += v
 
     @ti.func
     def _fold(self, target: ti.template(), slot: ti.template()):
-        """target += the partial sums of ``slot``, which are zeroed for the next kernel (block_partials only).  This
-        is a top-level loop of its own, so it runs after the rows' loop has finished; each thread adds FOLD_CHUNK
-        partials, so the one 0-D field takes n_partial / FOLD_CHUNK atomic adds."""
+        """target += the partial sums of ``slot`` (block_partials only; a top-level loop after the rows' loop)."""
         if ti.static(self.block_partials):
-            for c in range((self.n_partial + FOLD_CHUNK - 1) // FOLD_CHUNK):
-                acc = ti.cast(0.0, ti.f64)
-                for b in range(c * FOLD_CHUNK, ti.min((c + 1) * FOLD_CHUNK, self.n_partial)):
-                    acc += self.partial[slot, b]
-                    self.partial[slot, b] = 0.0
-                target[None] += acc
+            self.partials.fold(slot, target)
 
     @ti.kernel
     def _cg_init(self):

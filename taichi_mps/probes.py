@@ -19,9 +19,7 @@ import numpy as np
 import taichi as ti
 
 from .geometry import FLUID
-
-DIAG_SHIFT = 5           # particles per partial sum of the diagnostics on a GPU: 2**5, one warp
-FOLD_CHUNK = 32
+from .reduce import PartialSums
 
 
 @ti.data_oriented
@@ -38,11 +36,10 @@ class ProbeSet:
         self._cnt = ti.field(ti.i32, shape=())
         self._max = ti.field(ti.f64, shape=())
         self._imax = ti.field(ti.i32, shape=())       # f32 bits of the front's distance (_front)
-        # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (pressure.py)
+        # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (reduce.py)
         self.partials = bool(getattr(solver.ppe, "block_partials", False))
-        self.n_part = (self.s.N >> DIAG_SHIFT) + 1
         self._diag = ti.Vector.field(6, ti.f64, shape=()) if self.partials else None
-        self._diag_part = ti.Vector.field(6, ti.f64, shape=self.n_part) if self.partials else None
+        self._diag_sums = PartialSums(self.s.N, components=6) if self.partials else None
 
     def _pad(self, pos):
         v = list(pos) + [0.0] * (3 - len(pos))
@@ -91,9 +88,9 @@ class ProbeSet:
     def _front(self, axis: ti.i32, min_nb: ti.i32, lo: ti.f64) -> ti.f64:
         """Furthest centre along ``axis`` of a fluid particle with >= min_nb fluid neighbours; -1e30 if none.  The
         max is an integer atomic max over the f32 bits of x - lo >= 0 (lo: the grid's lower corner on that axis; a
-        bucketed particle lies inside the grid),
-        which order as the distances do: native on every arch, where an f64 max into one address serialises on a
-        GPU.  The f32 distance costs at most 2.4e-7 m in a tank up to 4 m long."""
+        bucketed particle lies inside the grid), which order as the distances do: native on every arch, where an f64
+        max into one address serialises on a GPU.  The f32 distance costs at most 2.4e-7 m in a tank up to 4 m
+        long."""
         self._imax[None] = -1
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
@@ -110,39 +107,22 @@ class ProbeSet:
     def _energies(self, gravity: ti.f64) -> ti.types.vector(6, ti.f64):
         """Sums over the active fluid: |u|^2 / 2 and g z (per unit mass), surface particles, particles, and the PND
         and count of the interior (non-surface) fluid particles."""
-        ke = ti.cast(0.0, ti.f64)
-        pe = ti.cast(0.0, ti.f64)
-        ns = ti.cast(0.0, ti.f64)
-        na = ti.cast(0.0, ti.f64)
-        nsum = ti.cast(0.0, ti.f64)
-        ni = ti.cast(0.0, ti.f64)
-        if ti.static(not self.partials):
-            for i in self.s.x:
-                if self.s.active[i] and self.s.kind[i] == FLUID:
-                    ke += 0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64)
-                    pe += gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64)
-                    ns += ti.cast(self.s.surface[i], ti.f64)
-                    na += 1.0
-                    if self.s.surface[i] == 0:
-                        nsum += ti.cast(self.s.n[i], ti.f64)
-                        ni += 1.0
-        out = ti.Vector([ke, pe, ns, na, nsum, ni])
+        out = ti.Vector.zero(ti.f64, 6)
         if ti.static(self.partials):
             self._diag[None] = ti.Vector.zero(ti.f64, 6)
-            for i in self.s.x:
-                if self.s.active[i] and self.s.kind[i] == FLUID:
-                    interior = ti.cast(1 - self.s.surface[i], ti.f64)
-                    self._diag_part[i >> DIAG_SHIFT] += ti.Vector([
-                        0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64),
-                        gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64),
-                        ti.cast(self.s.surface[i], ti.f64), 1.0,
-                        interior * ti.cast(self.s.n[i], ti.f64), interior])
-            for c in range((self.n_part + FOLD_CHUNK - 1) // FOLD_CHUNK):
-                acc = ti.Vector.zero(ti.f64, 6)
-                for b in range(c * FOLD_CHUNK, ti.min((c + 1) * FOLD_CHUNK, self.n_part)):
-                    acc += self._diag_part[b]
-                    self._diag_part[b] = ti.Vector.zero(ti.f64, 6)
-                self._diag[None] += acc
+        for i in self.s.x:
+            if self.s.active[i] and self.s.kind[i] == FLUID:
+                interior = ti.cast(1 - self.s.surface[i], ti.f64)
+                t = ti.Vector([0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64),
+                               gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64),
+                               ti.cast(self.s.surface[i], ti.f64), 1.0,
+                               interior * ti.cast(self.s.n[i], ti.f64), interior])
+                if ti.static(self.partials):
+                    self._diag_sums.add(0, i, t)
+                else:
+                    out += t
+        if ti.static(self.partials):
+            self._diag_sums.fold(0, self._diag)
             out = self._diag[None]
         return out
 

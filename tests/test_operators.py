@@ -139,11 +139,11 @@ def test_ppe_symmetric_positive_definite_and_cg_matches_dense(ti64, dim, gpu_pat
     every 8 iterations), run here on the CPU."""
     raw = {"geometry": {"tank": [0.5, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.5, 0.3, 0.3]}]},
            "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-12, "re_lap": 2.1, "re_pnd": 2.1}}
-    monkeypatch.setattr("taichi_mps.pressure.PARTIAL_SHIFT", 4)     # 16 rows per partial: many partials here
+    monkeypatch.setattr("taichi_mps.reduce.PARTIAL_SHIFT", 4)       # 16 rows per partial: many partials here
     s = MPSSolver(resolve(raw, dim), arch_is_gpu=gpu_path)
     assert (s.ppe.serial is None) == gpu_path and s.ppe.block_partials == gpu_path
     if gpu_path:
-        assert s.ppe.n_partial > 5                                 # several partial sums per dot product
+        assert s.ppe.partials.n > 5                                # several partial sums per dot product
     dt = 1e-3
     A, b, idx = ppe_system(s, dt)
     assert len(idx) > 10

@@ -112,7 +112,7 @@ def test_diagnostics_gpu_form_matches(ti64):
     for gpu in (False, True):
         s = MPSSolver(case, arch_is_gpu=gpu)
         probes = ProbeSet(s, case.probes)
-        assert probes.partials == gpu and (not gpu or probes.n_part > 40)
+        assert probes.partials == gpu and (not gpu or probes._diag_sums.n > 40)
         rng = np.random.default_rng(11)
         v = np.zeros((s.N, 2))
         v[: s.n_fluid] = rng.normal(0, 1.0, (s.n_fluid, 2))
