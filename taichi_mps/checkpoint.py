@@ -17,11 +17,7 @@ NAME = "checkpoint.npz"
 
 def state_arrays(solver) -> dict:
     s = solver.state
-    out = {f.name: getattr(s, f.name).to_numpy() for f in s.registry}
-    if s.pmin is not None:
-        out["pmin"] = s.pmin.to_numpy()
-    if s.ap is not None:
-        out["ap"] = s.ap.to_numpy()
+    out = {name: f.to_numpy() for name, f, _ in s.per_particle_fields()}
     if solver.x0 is not None:
         out["x0"] = solver.x0.to_numpy()
     return out
@@ -60,12 +56,8 @@ def restore(solver, arrays: dict, meta: dict):
         raise CaseError("checkpoint does not match the case: its particles are in another order (written by an "
                         "older taichi_mps?); start the run again")
     s = solver.state
-    for f in s.registry:
-        getattr(s, f.name).from_numpy(arrays[f.name])
-    if s.pmin is not None:
-        s.pmin.from_numpy(arrays["pmin"])
-    if s.ap is not None:
-        s.ap.from_numpy(arrays["ap"])
+    for name, f, _ in s.per_particle_fields():
+        f.from_numpy(arrays[name])
     if solver.x0 is not None:
         solver.x0.from_numpy(arrays["x0"])
     solver.t = float(meta["t"])

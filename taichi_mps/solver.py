@@ -150,10 +150,9 @@ class MPSSolver:
         # direction d (assembled afresh every step) holds each gathered component: no field is allocated
         if self.grid.fluid_order(nf) == 0 and not force:
             return False
-        s = self.state
-        fields = [(s.field(f.name), f.components) for f in s.registry if f.name != "kind"]   # fluid kind stays
-        fields += [(f, c) for f, c in ((s.pmin, 1), (s.ap, self.dim)) if f is not None]        # optional fields
-        for f, components in fields:
+        for name, f, components in self.state.per_particle_fields():
+            if name == "kind":        # the fluid's kind stays fluid
+                continue
             for a in (range(components) if components > 1 else [-1]):
                 self._gather(f, a, nf)
         return True

@@ -60,6 +60,13 @@ class ParticleState:
     def field(self, name: str):
         return getattr(self, name)
 
+    def per_particle_fields(self) -> list:
+        """(name, field, components) of every per-particle field this state holds: the registry's, then the optional
+        ones the case allocated (pmin, ap).  What a checkpoint saves and what a renumbering moves."""
+        out = [(f.name, getattr(self, f.name), f.components) for f in self.registry]
+        out += [(name, f, c) for name, f, c in (("pmin", self.pmin, 1), ("ap", self.ap, self.dim)) if f is not None]
+        return out
+
     def bytes_per_particle(self) -> int:
         item = 8 if self.real == ti.f64 else 4
         return sum(f.components * (item if f.dtype == "real" else 4) for f in self.registry)
