@@ -33,25 +33,26 @@ FRONT_WINDOW = (0.5, 2.5)       # T window of the Martin & Moyce comparison
 
 
 # -- reference data ------------------------------------------------------------------------------------------------
-def buchner_p1():
-    """Buchner (2002) P1 (x = 3.22 m, z = 0.16 m): (t*, p*), TrixiParticles' digitisation, sorted."""
-    d = np.loadtxt(DATA / BUCHNER / "trixiparticles_exp_pressure_sensor_P1.csv", delimiter=",", skiprows=1)
+def _curve(dataset: str, name: str, **loadtxt):
+    """The first two columns of a reference file, sorted by the first: (x, y)."""
+    d = np.loadtxt(DATA / dataset / name, **loadtxt)
     d = d[np.argsort(d[:, 0])]
     return d[:, 0], d[:, 1]
+
+
+def buchner_p1():
+    """Buchner (2002) P1 (x = 3.22 m, z = 0.16 m): (t*, p*), TrixiParticles' digitisation, sorted."""
+    return _curve(BUCHNER, "trixiparticles_exp_pressure_sensor_P1.csv", delimiter=",", skiprows=1)
 
 
 def buchner_p1_pysph():
     """A second digitisation of the same experiment (PySPH's), sorted by t*."""
-    d = np.loadtxt(DATA / BUCHNER / "pysph_buchner_exp_data.dat")
-    d = d[np.argsort(d[:, 0])]
-    return d[:, 0], d[:, 1]
+    return _curve(BUCHNER, "pysph_buchner_exp_data.dat")
 
 
 def marrone_p1():
     """delta-SPH result of Marrone et al. (2011) for P1 (numerical reference)."""
-    d = np.loadtxt(DATA / BUCHNER / "trixiparticles_sim_pressure_sensor_P1.csv", delimiter=",", skiprows=1)
-    d = d[np.argsort(d[:, 0])]
-    return d[:, 0], d[:, 1]
+    return _curve(BUCHNER, "trixiparticles_sim_pressure_sensor_P1.csv", delimiter=",", skiprows=1)
 
 
 def martin_moyce():
@@ -62,19 +63,13 @@ def martin_moyce():
 
 def martin_moyce_by_size():
     """Martin & Moyce's Fig. 3, n^2 = 2, for their two column widths (PySPH's digitisation): {label: (T, Z)}."""
-    out = {}
-    for label, name in (("a_2.25in", "pysph_mm_a2.25in_n2_2.dat"), ("a_1.125in", "pysph_mm_a1.125in_n2_2.dat")):
-        d = np.loadtxt(DATA / MARTIN_MOYCE / name)
-        d = d[np.argsort(d[:, 0])]
-        out[label] = (d[:, 0], d[:, 1])
-    return out
+    return {label: _curve(MARTIN_MOYCE, name)
+            for label, name in (("a_2.25in", "pysph_mm_a2.25in_n2_2.dat"), ("a_1.125in", "pysph_mm_a1.125in_n2_2.dat"))}
 
 
 def koshizuka_oka_mps():
     """Koshizuka & Oka (1996) MPS front (numerical reference): (T, Z)."""
-    d = np.loadtxt(DATA / MARTIN_MOYCE / "pysph_koshizuka_oka1996_MPS_numerical.dat")
-    d = d[np.argsort(d[:, 0])]
-    return d[:, 0], d[:, 1]
+    return _curve(MARTIN_MOYCE, "pysph_koshizuka_oka1996_MPS_numerical.dat")
 
 
 # -- metrics -------------------------------------------------------------------------------------------------------

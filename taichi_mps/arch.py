@@ -49,18 +49,14 @@ def _can_load(name: str) -> bool:
         return False
 
 
-@functools.lru_cache(maxsize=1)
-def _provenance() -> tuple:
-    return tuple(_find_provenance().items())
-
-
 def provenance() -> dict:
     """What produced a result: taichi_mps's version and git commit (when run from a git checkout, else None), and
     Taichi's version.  Recorded in summary.json and bench.json so that a figure names its code.  Looked up once per
-    process (summary.json is rewritten at every flush)."""
-    return dict(_provenance())
+    process (summary.json is rewritten at every flush); a copy, so a caller may change it."""
+    return dict(_find_provenance())
 
 
+@functools.lru_cache(maxsize=1)
 def _find_provenance() -> dict:
     import pathlib
     import subprocess
