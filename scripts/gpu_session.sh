@@ -5,6 +5,21 @@ set -u
 part=$1; out=$2; mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu-$part.txt" 2>&1
 lscpu | grep -E "Model name|^CPU\(s\)" >> "$out/gpu-$part.txt"; cat "$out/gpu-$part.txt"
+# the arch comparison and the card-only benches of the `reduce` and `final` parts; $1: work dir, $2: bare CG
+# iterations timed at 9.8 M particles
+card_benches() {
+  local w=$1
+  timeout 200 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
+     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 100 --out $w/bench-l0_0.01-f32 2>&1 | grep -v "^\[Taichi\]"
+  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters $2 \
+     --out $w/bench-l0_0.0045-f32 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
+     --out $w/bench-l0_0.01-f64 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
+     --steps 10 --out $w/bench-l0_0.01-f32-f16matrix 2>&1 | grep -v "^\[Taichi\]"
+  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
+     --out $w/bench-l0_0.02-f32 2>&1 | grep -v "^\[Taichi\]"
+}
 case $part in
 runs)
   python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
@@ -70,31 +85,13 @@ reduce)  # the CG's dot products before/after per-block partial sums, then the a
   timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 120 python3 scripts/cg_probe.py 0.01 old micro 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-old.txt
   timeout 90 python3 scripts/cg_probe.py 0.01 new 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-new.txt
-  timeout 200 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
-     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 100 --out $w/bench-l0_0.01-f32 2>&1 | grep -v "^\[Taichi\]"
-  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
-     --out $w/bench-l0_0.0045-f32 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
-     --out $w/bench-l0_0.01-f64 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
-     --steps 10 --out $w/bench-l0_0.01-f32-f16matrix 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
-     --out $w/bench-l0_0.02-f32 2>&1 | grep -v "^\[Taichi\]"
+  card_benches $w 10
   tar czf "$out/results.tgz" -C $w . ;;
 final)  # after the reduction fix: the figures of README / docs/performance.md in one call (~4 min)
   w=/tmp/w; mkdir -p $w
   timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 60 python3 scripts/cg_probe.py 0.01 new 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-new.txt
-  timeout 200 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
-     --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 100 --out $w/bench-l0_0.01-f32 2>&1 | grep -v "^\[Taichi\]"
-  timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 16 \
-     --out $w/bench-l0_0.0045-f32 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
-     --out $w/bench-l0_0.01-f64 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --set numerics.matrix_precision=f16 --archs cuda \
-     --steps 10 --out $w/bench-l0_0.01-f32-f16matrix 2>&1 | grep -v "^\[Taichi\]"
-  timeout 50 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
-     --out $w/bench-l0_0.02-f32 2>&1 | grep -v "^\[Taichi\]"
+  card_benches $w 16
   d=$w/dambreak3d-0.02
   timeout 100 python3 -m taichi_mps dambreak --arch cuda --l0 0.02 --out $d --quiet --render --set render.interval=0.1 \
     2>&1 | tail -8 | tee "$out/run-0.02.txt"
