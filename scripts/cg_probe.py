@@ -64,26 +64,26 @@ def nored():
     for i in range(R):
         q[i] = d[i] * 1.0001
 
+@ti.func
+def strided_dot(t, T):
+    """Thread t's share of d.q in f64 over rows t, t + T, t + 2T, ..."""
+    acc = ti.cast(0.0, ti.f64)
+    i = t
+    while i < R:
+        acc += ti.cast(d[i], ti.f64) * q[i]
+        i += T
+    return acc
+
 @ti.kernel
 def stride64(T: ti.i32):
     a64[None] = 0.0
     for t in range(T):
-        acc = ti.cast(0.0, ti.f64)
-        i = t
-        while i < R:
-            acc += ti.cast(d[i], ti.f64) * q[i]
-            i += T
-        a64[None] += acc
+        a64[None] += strided_dot(t, T)
 
 @ti.kernel
 def part64_a(T: ti.i32):
     for t in range(T):
-        acc = ti.cast(0.0, ti.f64)
-        i = t
-        while i < R:
-            acc += ti.cast(d[i], ti.f64) * q[i]
-            i += T
-        part[t] = acc
+        part[t] = strided_dot(t, T)
 
 @ti.kernel
 def part64_b(T: ti.i32):
