@@ -19,7 +19,7 @@ import numpy as np
 import taichi as ti
 
 from .geometry import FLUID
-from .reduce import PartialSums
+from .reduce import PartialSums, decode_max, max_nonneg
 
 
 @ti.data_oriented
@@ -86,21 +86,19 @@ class ProbeSet:
 
     @ti.kernel
     def _front(self, axis: ti.i32, min_nb: ti.i32, lo: ti.f64) -> ti.f64:
-        """Furthest centre along ``axis`` of a fluid particle with >= min_nb fluid neighbours; -1e30 if none.  The
-        max is an integer atomic max over the f32 bits of x - lo >= 0 (lo: the grid's lower corner on that axis; a
-        bucketed particle lies inside the grid), which order as the distances do: native on every arch, where an f64
-        max into one address serialises on a GPU.  The f32 distance costs at most 2.4e-7 m in a tank up to 4 m
-        long."""
+        """Furthest centre along ``axis`` of a fluid particle with >= min_nb fluid neighbours; -1e30 if none.  An
+        integer max over the f32 bits of x - lo >= 0 (reduce.max_nonneg; lo: the grid's lower corner on that axis,
+        and a bucketed particle lies inside the grid): an f64 max into one address serialises on a GPU.  The f32
+        distance costs at most 2.4e-7 m in a tank up to 4 m long."""
         self._imax[None] = -1
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
                 nb = self.grid.for_each_neighbour(i, self.s.x, self._fluid_nb, 0)
                 if nb >= min_nb:
-                    d = ti.cast(ti.max(ti.cast(self.s.x[i][axis], ti.f64) - lo, 0.0), ti.f32)
-                    ti.atomic_max(self._imax[None], ti.bit_cast(d, ti.i32))
+                    max_nonneg(self._imax, ti.max(ti.cast(self.s.x[i][axis], ti.f64) - lo, 0.0))
         out = ti.cast(-1e30, ti.f64)
         if self._imax[None] >= 0:
-            out = ti.cast(ti.bit_cast(self._imax[None], ti.f32), ti.f64) + lo
+            out = ti.cast(decode_max(self._imax), ti.f64) + lo
         return out
 
     @ti.kernel

@@ -28,6 +28,7 @@ from .grid import NeighbourGrid
 from .lattice import lattice_constants
 from .operators import Operators
 from .pressure import PressureSolver, SolveStats
+from .reduce import decode_max, max_nonneg
 from .state import ParticleState
 
 PHASES = ("neighbour_search", "explicit_forces", "temporary_velocity", "pnd", "surface_detection",
@@ -300,10 +301,9 @@ class MPSSolver:
     # -- reductions ----------------------------------------------------------------------------------------------------
     @ti.kernel
     def _max_speed(self) -> ti.f32:
-        """max |u| over active fluid particles; a non-finite (or f32-overflowing) velocity counts as 3e38.  The max
-        is taken over the i32 bit patterns of the f32 speeds, which order as the speeds do (they are >= 0): an
-        integer atomic max is native everywhere, where an f64 one into a single address serialises on a GPU
-        (docs/performance.md).  2-core CPU, 712,800 speeds: 0.81 ms against 2.24 ms in f64."""
+        """max |u| over active fluid particles (0 if none); a non-finite (or f32-overflowing) velocity counts as
+        3e38.  An integer max over the f32 bits (reduce.max_nonneg): an f64 max into one address serialises on a
+        GPU."""
         self._reduce[None] = 0
         for i in self.state.v:
             if self.state.kind[i] == FLUID and self.state.active[i]:
@@ -311,8 +311,8 @@ class MPSSolver:
                 s32 = ti.cast(3.0e38, ti.f32)
                 if s < 3.0e38:          # false for NaN and inf
                     s32 = ti.cast(s, ti.f32)
-                ti.atomic_max(self._reduce[None], ti.bit_cast(s32, ti.i32))
-        return ti.bit_cast(self._reduce[None], ti.f32)
+                max_nonneg(self._reduce, s32)
+        return decode_max(self._reduce)
 
     def max_speed(self) -> float:
         v = float(self._max_speed())
