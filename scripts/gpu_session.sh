@@ -96,4 +96,21 @@ final)  # after the reduction fix: the figures of README / docs/performance.md i
   timeout 100 python3 -m taichi_mps dambreak --arch cuda --l0 0.02 --out $d --quiet --render --set render.interval=0.1 \
     2>&1 | tail -8 | tee "$out/run-0.02.txt"
   tar czf "$out/results.tgz" -C $w . ;;
+recheck)  # the code after 38ad9f4 (max speed, probe sums) against 38ad9f4 itself on the same card, then the 2-D dam
+  # break at resolutions the CPU cannot reach (~8 min; a cut-off 2-D run keeps its probes). 38ad9f4's package must be in .old/ (carried), made by
+  # git archive 38ad9f4 taichi_mps cases | tar -x -C .old
+  w=/tmp/w; mkdir -p $w
+  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  for code in new old; do
+    dir=.; [ $code = old ] && dir=.old     # python -m imports the package of the current directory first
+    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 60 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
+      --steps 20 --warmup 2 --out $w/bench-l0_0.01-$code-$(date +%s) 2>&1 | grep -v "^\[Taichi\]")
+  done
+  for l0 in ${RECHECK_2D:-0.005 0.0035}; do   # RECHECK_2D="0.005" for a short budget
+    timeout ${RECHECK_2D_S:-180} python3 -m taichi_mps dambreak --dim 2 --arch cuda --l0 $l0 --quiet --out $w/dambreak2d-$l0 \
+      2>&1 | tail -6 | tee "$out/run2d-$l0.txt"
+    rm -rf $w/dambreak2d-$l0/snapshots
+    tar czf "$out/results.tgz" -C $w .
+  done
+  ;;
 esac
