@@ -6,12 +6,12 @@ experiment and Koshizuka & Oka's MPS result, the figure docs/img/martin_moyce-fr
 import argparse
 import json
 import math
-import tomllib
 from pathlib import Path
 
 import h5py
 
 from taichi_mps import analysis as an
+from taichi_mps.config import tomllib      # tomllib, or tomli before Python 3.11
 from taichi_mps.plotting import _plt
 
 
