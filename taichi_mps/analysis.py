@@ -112,6 +112,11 @@ def dambreak_p1_metrics(t, p, rho=1000.0, g=9.81, H=H_BUCHNER) -> dict:
     return out
 
 
+def column_width(case) -> float:
+    """a of the column collapse: the x extent of the case's narrowest fluid block (Z = x/a, T = t sqrt(2g/a))."""
+    return min(b.hi[0] - b.lo[0] for b in case.fluid)
+
+
 def front_metrics(t, front, a, g=9.81) -> dict:
     """Mean relative error of Z(T) against Martin & Moyce (and Koshizuka & Oka's MPS) for 0.5 <= T <= 2.5.
 
@@ -238,8 +243,7 @@ def metrics_for(case, probes: dict) -> dict:
     if case.reference == BUCHNER and "P1" in probes:
         out["P1_vs_buchner2002"] = dambreak_p1_metrics(t, probes["P1"], case.density, case.gravity)
     if case.reference == MARTIN_MOYCE and "front" in probes:
-        a = min(b.hi[0] - b.lo[0] for b in case.fluid)
-        out["front_vs_martin_moyce"] = front_metrics(t, probes["front"], a, case.gravity)
+        out["front_vs_martin_moyce"] = front_metrics(t, probes["front"], column_width(case), case.gravity)
     for n, pr in names.items():
         if pr.kind == "pressure" and pr.expected and case.motion is None:
             out[f"{n}_static"] = static_probe_metrics(t, probes[n], pr.expected)

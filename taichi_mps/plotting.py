@@ -93,20 +93,10 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
     # 3. column collapse front against Martin & Moyce
     if "front_vs_martin_moyce" in metrics:
         m = metrics["front_vs_martin_moyce"]
-        a = min(b.hi[0] - b.lo[0] for b in case.fluid)
+        a = an.column_width(case)
         fig, ax = plt.subplots(figsize=(7, 4.5))
         ax.plot(t * math.sqrt(2 * case.gravity / a), probes["front"] / a, lw=1.2, label="this run")
-        Tr, Zr = an.martin_moyce()
-        ax.plot(Tr, Zr, "ko", ms=4, label="experiment, Martin & Moyce 1952 (n² = 2)")
-        for (lab, (Ts, Zs)), mk in zip(an.martin_moyce_by_size().items(), ("^", "v")):
-            ax.plot(Ts, Zs, mk, color="k", ms=4, mfc="none", label=f"the same, {lab.replace('a_', 'a = ')}")
-        Tk, Zk = an.koshizuka_oka_mps()
-        ax.plot(Tk, Zk, "s", color="tab:gray", ms=3, mfc="none", label="MPS, Koshizuka & Oka 1996")
-        ax.axvspan(*an.FRONT_WINDOW, color="tab:orange", alpha=0.08, label="error window")
-        ax.set_xlabel("T = t sqrt(2g/a)")
-        ax.set_ylabel("Z = x / a")
-        ax.set_xlim(0, 3.5)
-        ax.set_ylim(0.8, 4.2)
+        draw_front_references(ax)
         ax.set_title(f"water front: {title}\nmean rel. error {100 * m['front_mean_rel_error_vs_experiment']:.1f} % vs "
                      f"experiment, {100 * m['front_mean_rel_error_vs_koshizuka_oka_mps']:.1f} % vs K&O MPS; "
                      f"shifted by dT = {m.get('front_lag_T', math.nan):+.2f}: "
@@ -159,6 +149,22 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         fig.tight_layout()
         paths.append(_save(fig, out / "diagnostics.png", plt))
     return paths
+
+
+def draw_front_references(ax):
+    """The column collapse's references on ``ax`` (Z against T): Martin & Moyce's experiment, its two column widths,
+    Koshizuka & Oka's MPS front, the window of the error metric, and the axes' labels and limits."""
+    Tr, Zr = an.martin_moyce()
+    ax.plot(Tr, Zr, "ko", ms=4, label="experiment, Martin & Moyce 1952 (n² = 2)")
+    for (lab, (Ts, Zs)), mk in zip(an.martin_moyce_by_size().items(), ("^", "v")):
+        ax.plot(Ts, Zs, mk, color="k", ms=4, mfc="none", label=f"the same, {lab.replace('a_', 'a = ')}")
+    Tk, Zk = an.koshizuka_oka_mps()
+    ax.plot(Tk, Zk, "s", color="tab:gray", ms=3, mfc="none", label="MPS, Koshizuka & Oka 1996")
+    ax.axvspan(*an.FRONT_WINDOW, color="tab:orange", alpha=0.08, label="error window")
+    ax.set_xlabel("T = t sqrt(2g/a)")
+    ax.set_ylabel("Z = x / a")
+    ax.set_xlim(0, 3.5)
+    ax.set_ylim(0.8, 4.2)
 
 
 def _read_steps(run_dir):
