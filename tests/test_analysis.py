@@ -49,6 +49,20 @@ def test_front_metric_of_the_experiment_is_zero():
         assert m[f"front_mean_rel_error_vs_experiment_{k}"] < 0.05
 
 
+def test_original_mps_front_misses_the_experiment_by_a_start_offset():
+    """Koshizuka & Oka's (1996) published MPS front, put through the issue's metric: it leads Martin & Moyce by
+    14.7 % over 0.5 <= T <= 2.5 (more than the 10 % goal, and more than our a/40 run's 11.8 %), and the lead is a
+    start offset: shifted by dT = -0.275 it lies on the experiment to 1.7 %. A reference, not our output."""
+    T, Z = an.koshizuka_oka_mps()
+    a, g = 0.2, 9.81
+    m = an.front_metrics(T / math.sqrt(2 * g / a), Z * a, a, g)
+    assert m["front_mean_rel_error_vs_koshizuka_oka_mps"] == pytest.approx(0, abs=1e-12)
+    assert m["front_mean_rel_error_vs_experiment"] == pytest.approx(0.147, abs=0.002)
+    assert m["front_mean_signed_error_vs_experiment"] > 0.14          # it leads at every point
+    assert m["front_lag_T"] == pytest.approx(-0.275, abs=0.011)
+    assert m["front_mean_rel_error_after_shift"] < 0.02
+
+
 def test_sloshing_metric_on_a_church_roof_signal():
     """Impacts every period T, each a sharp peak followed 0.3 T later by a lower, broader second peak."""
     omega = 4.49

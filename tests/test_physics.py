@@ -137,7 +137,7 @@ def test_martin_moyce_matches_original_mps(ti32):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 11.8-12.4 % measured at a/40, 13.7 % at a/80 (the run converges onto Koshizuka & Oka's MPS front, README)", strict=False)
+@pytest.mark.xfail(reason="issue #2 goal (10 % mean error vs Martin & Moyce) not met: 11.8-12.4 % measured at a/40, 13.7 % at a/80; the run converges onto Koshizuka & Oka's MPS front, which is itself 14.7 % from the experiment (README)", strict=False)
 def test_martin_moyce_front_goal(ti32):
     res = martin_moyce_run()
     err, *_ = front_error(res.probes["time"], res.probes["front"])
