@@ -96,6 +96,23 @@ final)  # after the reduction fix: the figures of README / docs/performance.md i
   timeout 100 python3 -m taichi_mps dambreak --arch cuda --l0 0.02 --out $d --quiet --render --set render.interval=0.1 \
     2>&1 | tail -8 | tee "$out/run-0.02.txt"
   tar czf "$out/results.tgz" -C $w . ;;
+paper3d)  # (~9 min) the CUDA test; the current code against 38ad9f4 on the same card (short benches); then the
+  # paper's 3-D dam break at its size (l0 = 0.01 m, 1.12 M particles) as a whole run on the card, for P1 against
+  # Buchner at the paper's resolution (a cut-off run keeps its probes). .old/ as for `recheck`.
+  w=/tmp/w; mkdir -p $w
+  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  for code in new old; do
+    dir=.; [ $code = old ] && dir=.old
+    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
+      --steps 10 --warmup 1 --out $w/bench-l0_0.01-$code-$(date +%s) 2>&1 | grep -v "^\[Taichi\]")
+  done
+  tar czf "$out/results.tgz" -C $w .
+  d=$w/dambreak3d-0.01
+  timeout ${PAPER3D_S:-330} python3 -m taichi_mps dambreak --arch cuda --l0 0.01 --t-end 1.4 --out $d --quiet \
+    2>&1 | tail -8 | tee "$out/run3d-0.01.txt"
+  rm -rf $d/snapshots $d/checkpoints
+  tar czf "$out/results.tgz" -C $w .
+  ;;
 recheck)  # the code after 38ad9f4 (max speed, probe sums) against 38ad9f4 itself on the same card, then the 2-D dam
   # break at resolutions the CPU cannot reach (~8 min; a cut-off 2-D run keeps its probes). 38ad9f4's package must be in .old/ (carried), made by
   # git archive 38ad9f4 taichi_mps cases | tar -x -C .old
