@@ -71,15 +71,7 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 4.2))
         ax.plot(t * math.sqrt(case.gravity / H), probes["P1"] / (case.density * case.gravity * H), lw=1.0,
                 label="this run")
-        te, pe = an.buchner_p1()
-        ax.plot(te, pe, "ko", ms=3, label="experiment, Buchner 2002 (TrixiParticles digitisation)")
-        te2, pe2 = an.buchner_p1_pysph()
-        ax.plot(te2, pe2, "k^", ms=3, mfc="none", alpha=0.6, label="experiment (PySPH digitisation)")
-        ts, ps = an.marrone_p1()
-        ax.plot(ts, ps, "--", color="tab:gray", lw=1.0, label="delta-SPH, Marrone et al. 2011")
-        ax.axvspan(*an.PLATEAU_WINDOW, color="tab:orange", alpha=0.08, label="plateau window")
-        ax.set_xlabel("t* = t sqrt(g/H)")
-        ax.set_ylabel("p* = p / (rho g H)")
+        draw_p1_references(ax)
         ax.set_xlim(0, max(8.0, float(t[-1] * math.sqrt(case.gravity / H))))
         ax.set_title(f"P1 (x = 3.22 m, z = 0.16 m): {title}\narrival t* {m['arrival_tstar']:.2f} (exp "
                      f"{m['arrival_tstar_exp']:.2f}, {100 * m['arrival_rel_error']:+.1f} %), plateau p* "
@@ -149,6 +141,20 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         fig.tight_layout()
         paths.append(_save(fig, out / "diagnostics.png", plt))
     return paths
+
+
+def draw_p1_references(ax):
+    """The dam break's P1 references on ``ax`` (p* against t*): Buchner's experiment (two digitisations), Marrone et
+    al.'s delta-SPH, the plateau window of the metric, and the axes' labels."""
+    te, pe = an.buchner_p1()
+    ax.plot(te, pe, "ko", ms=3, label="experiment, Buchner 2002 (TrixiParticles digitisation)")
+    te2, pe2 = an.buchner_p1_pysph()
+    ax.plot(te2, pe2, "k^", ms=3, mfc="none", alpha=0.6, label="experiment (PySPH digitisation)")
+    ts, ps = an.marrone_p1()
+    ax.plot(ts, ps, "--", color="tab:gray", lw=1.0, label="delta-SPH, Marrone et al. 2011")
+    ax.axvspan(*an.PLATEAU_WINDOW, color="tab:orange", alpha=0.08, label="plateau window")
+    ax.set_xlabel("t* = t sqrt(g/H)")
+    ax.set_ylabel("p* = p / (rho g H)")
 
 
 def draw_front_references(ax):
