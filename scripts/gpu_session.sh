@@ -20,6 +20,15 @@ card_benches() {
   timeout 50 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
      --out $w/bench-l0_0.02-f32 2>&1 | grep -v "^\[Taichi\]"
 }
+# the paper's size on the card with this code and with 38ad9f4's (in .old/, carried); $1: work dir, $2: timed
+# steps, $3: warm-up steps, $4: time limit of each
+bench_new_old() {
+  for code in new old; do
+    dir=.; [ $code = old ] && dir=.old     # python -m imports the package of the current directory first
+    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout $4 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
+      --steps $2 --warmup $3 --out $1/bench-l0_0.01-$code-$(date +%s) 2>&1 | grep -v "^\[Taichi\]")
+  done
+}
 case $part in
 runs)
   python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
@@ -101,11 +110,7 @@ paper3d)  # (~9 min) the CUDA test; the current code against 38ad9f4 on the same
   # Buchner at the paper's resolution (a cut-off run keeps its probes). .old/ as for `recheck`.
   w=/tmp/w; mkdir -p $w
   timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  for code in new old; do
-    dir=.; [ $code = old ] && dir=.old
-    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 50 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
-      --steps 10 --warmup 1 --out $w/bench-l0_0.01-$code-$(date +%s) 2>&1 | grep -v "^\[Taichi\]")
-  done
+  bench_new_old $w 10 1 50
   tar czf "$out/results.tgz" -C $w .
   d=$w/dambreak3d-0.01
   timeout ${PAPER3D_S:-330} python3 -m taichi_mps dambreak --arch cuda --l0 0.01 --t-end 1.4 --out $d --quiet \
@@ -118,11 +123,7 @@ recheck)  # the code after 38ad9f4 (max speed, probe sums) against 38ad9f4 itsel
   # git archive 38ad9f4 taichi_mps cases | tar -x -C .old
   w=/tmp/w; mkdir -p $w
   timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  for code in new old; do
-    dir=.; [ $code = old ] && dir=.old     # python -m imports the package of the current directory first
-    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 60 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
-      --steps 20 --warmup 2 --out $w/bench-l0_0.01-$code-$(date +%s) 2>&1 | grep -v "^\[Taichi\]")
-  done
+  bench_new_old $w 20 2 60
   for l0 in ${RECHECK_2D:-0.005 0.0035}; do   # RECHECK_2D="0.005" for a short budget
     timeout ${RECHECK_2D_S:-180} python3 -m taichi_mps dambreak --dim 2 --arch cuda --l0 $l0 --quiet --out $w/dambreak2d-$l0 \
       2>&1 | tail -6 | tee "$out/run2d-$l0.txt"

@@ -69,8 +69,7 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         m = metrics["P1_vs_buchner2002"]
         H = an.H_BUCHNER
         fig, ax = plt.subplots(figsize=(8, 4.2))
-        ax.plot(t * math.sqrt(case.gravity / H), probes["P1"] / (case.density * case.gravity * H), lw=1.0,
-                label="this run")
+        ax.plot(*_p1_curve(case, probes), lw=1.0, label="this run")
         draw_p1_references(ax)
         ax.set_xlim(0, max(8.0, float(t[-1] * math.sqrt(case.gravity / H))))
         ax.set_title(f"P1 (x = 3.22 m, z = 0.16 m): {title}\narrival t* {m['arrival_tstar']:.2f} (exp "
@@ -85,9 +84,8 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
     # 3. column collapse front against Martin & Moyce
     if "front_vs_martin_moyce" in metrics:
         m = metrics["front_vs_martin_moyce"]
-        a = an.column_width(case)
         fig, ax = plt.subplots(figsize=(7, 4.5))
-        ax.plot(t * math.sqrt(2 * case.gravity / a), probes["front"] / a, lw=1.2, label="this run")
+        ax.plot(*_front_curve(case, probes), lw=1.2, label="this run")
         draw_front_references(ax)
         ax.set_title(f"water front: {title}\nmean rel. error {100 * m['front_mean_rel_error_vs_experiment']:.1f} % vs "
                      f"experiment, {100 * m['front_mean_rel_error_vs_koshizuka_oka_mps']:.1f} % vs K&O MPS; "
@@ -143,9 +141,63 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
     return paths
 
 
+def _p1_curve(case, probes):
+    """P1 normalised as Buchner's data: (t* = t sqrt(g/H), p* = p / (rho g H))."""
+    H = an.H_BUCHNER
+    return probes["time"] * math.sqrt(case.gravity / H), probes["P1"] / (case.density * case.gravity * H)
+
+
+def _front_curve(case, probes):
+    """The front normalised as Martin & Moyce's data: (T = t sqrt(2g/a), Z = x/a), a the column width."""
+    a = an.column_width(case)
+    return probes["time"] * math.sqrt(2 * case.gravity / a), probes["front"] / a
+
+
+def _p1_overlay_line(case, probes, metrics):
+    m = metrics["P1_vs_buchner2002"]
+    ts, ps = _p1_curve(case, probes)
+    partial = "" if ts[-1] >= an.PLATEAU_WINDOW[1] else f" (to t* {ts[-1]:.1f})"
+    return ts, ps, 0.9, (f"this code, l0 = {case.l0:g} m: arrival {100 * m['arrival_rel_error']:+.0f} %, "
+                         f"plateau {100 * m['plateau_rel_error']:+.0f} %{partial}")
+
+
+def _front_overlay_line(case, probes, metrics):
+    m = metrics["front_vs_martin_moyce"]
+    T, Z = _front_curve(case, probes)
+    a = an.column_width(case)
+    return T, Z, 1.4, (f"this code, l0 = a/{round(a / case.l0)}: {100 * m['front_mean_rel_error_vs_experiment']:.1f} %"
+                       f" vs exp., {100 * m['front_mean_rel_error_vs_koshizuka_oka_mps']:.1f} % vs K&O MPS")
+
+
+def overlay_runs(run_dirs, out, kind: str) -> Path:
+    """Several runs of one case (e.g. three resolutions) on one figure, against the case's references: ``kind``
+    "front" (the column collapse's Z(T), docs/img/martin_moyce-front-l0.png) or "P1" (the dam break's wall pressure,
+    docs/img/dambreak2d-P1-l0.png). Each run's legend entry gives its spacing and its errors; a P1 run cut off before
+    the plateau window ends says so."""
+    from .config import load_case
+    line, draw_refs, title, size = {
+        "front": (_front_overlay_line, draw_front_references, "column collapse, n² = 2: water front", (7, 4.5)),
+        "P1": (_p1_overlay_line, draw_p1_references,
+               "2-D dam break, P1 (x = 3.22 m, z = 0.16 m) against Buchner 2002", (8, 4.5)),
+    }[kind]
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=size)
+    for run in run_dirs:
+        case = load_case(str(Path(run) / "case.toml"))
+        probes = an.read_probes(run)
+        x, y, lw, label = line(case, probes, an.metrics_for(case, probes))
+        ax.plot(x, y, lw=lw, label=label)
+    draw_refs(ax)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, Path(out), plt)
+
+
 def draw_p1_references(ax):
     """The dam break's P1 references on ``ax`` (p* against t*): Buchner's experiment (two digitisations), Marrone et
-    al.'s delta-SPH, the plateau window of the metric, and the axes' labels."""
+    al.'s delta-SPH, the plateau window of the metric, the axes' labels and a t* range to 7."""
     te, pe = an.buchner_p1()
     ax.plot(te, pe, "ko", ms=3, label="experiment, Buchner 2002 (TrixiParticles digitisation)")
     te2, pe2 = an.buchner_p1_pysph()
@@ -155,6 +207,7 @@ def draw_p1_references(ax):
     ax.axvspan(*an.PLATEAU_WINDOW, color="tab:orange", alpha=0.08, label="plateau window")
     ax.set_xlabel("t* = t sqrt(g/H)")
     ax.set_ylabel("p* = p / (rho g H)")
+    ax.set_xlim(0, 7.0)
 
 
 def draw_front_references(ax):
