@@ -3,7 +3,8 @@
 On the CPU a Taichi kernel launch costs about 0.1-0.3 ms, and the parallel CG of ``pressure.py`` launches three
 kernels per iteration: below some ten thousand unknowns the launches, not the arithmetic, set the time of a solve.
 This kernel runs the whole solve (init, every iteration, the residual test) in one launch on one thread. It calls
-the parallel CG's own row functions (``PressureSolver._init_row`` ...), so it has the same operator, preconditioner,
+the parallel CG's own row functions (``PressureSolver._init_row`` ...) and a stored preconditioner's own cycle
+(``apply_rows``, its loops run serially here), so it has the same operator, preconditioner,
 warm start, f64 dot products and stopping rule |r| <= tol |b|, and gives the same iterates up to the order of the
 floating-point sums.  ``PressureSolver`` picks it on the CPU when the particle
 count is at most ``numerics.cg_serial_below`` (0 disables it); CUDA always runs the parallel CG.
@@ -36,6 +37,16 @@ class SerialCG:
                         self.ppe.s.p[i] = 0.0
             else:
                 while rr > tol2 * bb and it < max_iter:
+                    if ti.static(not self.ppe.pc.inline):
+                        # a stored preconditioner: z = M r, then d = z + beta d (the first d = z: init left d = 0);
+                        # its cycle has one call site, so the kernel compiles it once
+                        rz_new = self._apply_pc()
+                        bt = ti.cast(0.0, ti.f64)
+                        if it > 0 and rz != 0.0:
+                            bt = rz_new / rz
+                        rz = rz_new
+                        for i in range(self.ppe.rows):
+                            self.ppe._direction_row(i, ti.cast(bt, self.ppe.s.real))
                     pq = ti.cast(0.0, ti.f64)
                     for i in range(self.ppe.rows):
                         pq += self.ppe._matvec_row(i)
@@ -48,18 +59,26 @@ class SerialCG:
                         c = self.ppe._update_row(i, ti.cast(al, self.ppe.s.real))
                         rz_new += c[0]
                         rr += c[1]
-                    bt = ti.cast(0.0, ti.f64)
-                    if rz != 0.0:
-                        bt = rz_new / rz
-                    rz = rz_new
-                    for i in range(self.ppe.rows):
-                        self.ppe._direction_row(i, ti.cast(bt, self.ppe.s.real))
+                    if ti.static(self.ppe.pc.inline):
+                        bt = ti.cast(0.0, ti.f64)
+                        if rz != 0.0:
+                            bt = rz_new / rz
+                        rz = rz_new
+                        for i in range(self.ppe.rows):
+                            self.ppe._direction_row(i, ti.cast(bt, self.ppe.s.real))
                     it += 1
                     if not (rr < 1e300):   # non-finite: stop, the caller reports it
                         break
             self.out[0] = it
             self.out[1] = rr
             self.out[2] = bb
+
+    @ti.func
+    def _apply_pc(self):
+        """z = M r with the preconditioner's own loops (run serially here); returns r.z."""
+        self.ppe.rz_new[None] = 0.0
+        self.ppe.pc.apply_rows()
+        return self.ppe.rz_new[None]
 
     def solve(self, tol: float, max_iter: int):
         """(iterations, |r|^2, |b|^2) after solving A p = b in place in ``state.p``."""

@@ -94,6 +94,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # give much below 1e-6 on these systems (its rounding alone leaves that much, pressure.PressureSolver.reachable)
         "cg_tol": ("float", 0.0, _NONNEG),
         "cg_max_iter": ("int", 2000, _POS),
+        # PPE preconditioner (taichi_mps/precond/): jacobi, or multigrid (aggregation on the neighbour grid's cells,
+        # one Jacobi sweep of weight mg_omega around each coarse correction, scaled by mg_correction); auto = multigrid
+        "preconditioner": (("auto", "jacobi", "multigrid"), "auto", None),
+        "mg_omega": ("float", 0.8, _POS),
+        "mg_correction": ("float", 1.8, _POS),
         "cg_check_every": ("int", 0, _NONNEG),    # iterations between residual checks; 0 = auto (1 on CPU, 8 on GPU)
         "cg_serial_below": ("int", 20000, _NONNEG),  # CPU: whole CG in one serial kernel up to this many particles
         "sort_every": ("int", 100, _NONNEG),      # steps between renumbering the fluid in cell order; 0 = never
@@ -165,6 +170,7 @@ AUTO_GRADIENT = {2: "sum", 3: "pmin"}
 AUTO_COURANT = {2: 0.3, 3: 0.1}
 AUTO_GAMMA_SCALING = {2: "time", 3: "step"}
 AUTO_SHIFTING = {2: "xu", 3: "none"}
+AUTO_PRECONDITIONER = "multigrid"
 
 TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
             "reference": ("str", "", None)}
@@ -234,6 +240,9 @@ class Case:
     restitution: float
     cg_tol: float
     cg_max_iter: int
+    preconditioner: str
+    mg_omega: float
+    mg_correction: float
     cg_check_every: int
     cg_serial_below: int
     sort_every: int
@@ -456,6 +465,14 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     if nu["gamma_scaling"] == "auto":
         nu["gamma_scaling"] = AUTO_GAMMA_SCALING[dim]
     nu["cg_tol"] = nu["cg_tol"] or AUTO_CG_TOL[nu["precision"]]
+    if nu["preconditioner"] == "auto":
+        nu["preconditioner"] = AUTO_PRECONDITIONER
+    if not nu["mg_omega"] <= 1.0:
+        raise CaseError(f"numerics.mg_omega: {nu['mg_omega']:g} lets the Jacobi smoother diverge (D^-1 A reaches 2); "
+                        "use 0 < mg_omega <= 1")
+    if not nu["mg_correction"] < 2.0:
+        raise CaseError(f"numerics.mg_correction: {nu['mg_correction']:g} makes the coarse correction diverge; use "
+                        "0 < mg_correction < 2")
     if nu["cg_tol"] < MIN_CG_TOL[nu["precision"]]:
         raise CaseError(f"numerics.cg_tol: {nu['cg_tol']:g} cannot be reached in {nu['precision']} (the pressure's "
                         f"rounding alone leaves a relative residual of about 1e-6 in f32, 1e-15 in f64); use "

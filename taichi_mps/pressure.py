@@ -65,7 +65,8 @@ class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
                  slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int,
                  moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real",
-                 deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0):
+                 deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
+                 preconditioner: str = "jacobi", preconditioner_options: dict | None = None):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -106,6 +107,8 @@ class PressureSolver:
         # GPU dot products: up to three sums per kernel through per-warp partial sums (reduce.py)
         self.block_partials = bool(block_partials)
         self.partials = PartialSums(R, slots=3) if self.block_partials else None
+        from .precond import PRECONDITIONERS
+        self.pc = PRECONDITIONERS[preconditioner](self, **(preconditioner_options or {}))   # owns its fields
         self.serial = None
         if serial:  # the whole solve in one launch (small problems on the CPU), see cg_serial.py
             from .cg_serial import SerialCG
@@ -146,6 +149,7 @@ class PressureSolver:
 
     def assemble(self, dt: float):
         self._assemble(dt, self.gamma_for(dt))
+        self.pc.setup()
 
     @ti.kernel
     def _assemble(self, dt: float, gamma: float):
@@ -175,11 +179,8 @@ class PressureSolver:
 
     @ti.func
     def precondition(self, i, ri):
-        """z_i = r_i / A_ii (Jacobi); 0 for an empty row."""
-        zi = ti.cast(0.0, self.s.real)
-        if self.diag[i] > 0:
-            zi = ri / self.diag[i]
-        return zi
+        """z_i of an inline preconditioner (Jacobi: r_i / A_ii)."""
+        return self.pc.precondition(i, ri)
 
     @ti.func
     def _apply(self, i, vec: ti.template()):
@@ -205,13 +206,15 @@ class PressureSolver:
     # -- PCG, one row at a time (shared by these kernels and the one-kernel serial CG of cg_serial.py) --------------
     @ti.func
     def _init_row(self, i):
-        """r_i = b_i - (A p)_i (in f64, rounded once), d_i = z_i; zeros off the unknowns.  Returns row i's share of
-        (|b|^2, r.z, |r|^2)."""
+        """r_i = b_i - (A p)_i (in f64, rounded once), d_i = z_i (inline preconditioner; else 0 until d = z);
+        zeros off the unknowns.  Returns row i's share of (|b|^2, r.z, |r|^2) (r.z = 0 if not inline)."""
         out = ti.Vector([0.0, 0.0, 0.0], dt=ti.f64)
         if self.unknown[i]:
             bi = self.b[i]
             ri = ti.cast(self._residual_row(i)[0], self.s.real)
-            zi = self.precondition(i, ri)
+            zi = ti.cast(0.0, self.s.real)
+            if ti.static(self.pc.inline):
+                zi = self.precondition(i, ri)
             self.r[i] = ri
             self.d[i] = zi
             out = ti.Vector([ti.cast(bi, ti.f64) ** 2, ti.cast(ri, ti.f64) * zi, ti.cast(ri, ti.f64) ** 2])
@@ -233,12 +236,15 @@ class PressureSolver:
 
     @ti.func
     def _update_row(self, i, al):
-        """p_i += alpha d_i, r_i -= alpha q_i; returns row i's share of (r.z, |r|^2)."""
+        """p_i += alpha d_i, r_i -= alpha q_i; returns row i's share of (r.z, |r|^2) (r.z = 0 if the preconditioner
+        is not inline: its ``apply`` sums it)."""
         out = ti.Vector([0.0, 0.0], dt=ti.f64)
         if self.unknown[i]:
             self.s.p[i] += al * self.d[i]
             ri = self.r[i] - al * self.q[i]
-            zi = self.precondition(i, ri)
+            zi = ti.cast(0.0, self.s.real)
+            if ti.static(self.pc.inline):
+                zi = self.precondition(i, ri)
             self.r[i] = ri
             out = ti.Vector([ti.cast(ri, ti.f64) * zi, ti.cast(ri, ti.f64) ** 2])
         return out
@@ -247,7 +253,10 @@ class PressureSolver:
     def _direction_row(self, i, bt):
         """d_i = z_i + beta d_i."""
         if self.unknown[i]:
-            self.d[i] = self.precondition(i, self.r[i]) + bt * self.d[i]
+            if ti.static(self.pc.inline):
+                self.d[i] = self.precondition(i, self.r[i]) + bt * self.d[i]
+            else:
+                self.d[i] = self.pc.z[i] + bt * self.d[i]
 
     @ti.func
     def _add(self, target: ti.template(), slot: ti.template(), i, v):
@@ -330,17 +339,27 @@ class PressureSolver:
         return ti.Vector([self.rr_true[None], self.aa_p[None]])
 
     @ti.kernel
+    def _direction_from_z(self):
+        """d = z (the first direction, for a stored preconditioner)."""
+        for i in self.d:
+            if self.unknown[i]:
+                self.d[i] = self.pc.z[i]
+
+    @ti.kernel
     def _zero_unknowns(self):
         for i in self.r:
             if self.unknown[i]:
                 self.s.p[i] = 0.0
 
     def iterate(self, n: int):
-        """n parallel CG iterations (three kernels each); |r|^2 is reduced in the last one only, the one the host
-        reads next."""
+        """n parallel CG iterations (three kernels each, four with a stored preconditioner); |r|^2 is reduced in the
+        last one only, the one the host reads next."""
+        inline = self.pc.inline
         for k in range(n):
             self._cg_matvec()
             self._cg_update(1 if k == n - 1 else 0)
+            if not inline:
+                self.pc.apply()
             self._cg_direction()
 
     # residual replacements a solve may make when the recursive residual has met tol but the true one has not
@@ -378,6 +397,9 @@ class PressureSolver:
         if bb == 0.0:
             self._zero_unknowns()
             return 0, 0.0, 0.0
+        if not self.pc.inline:
+            self.pc.apply()
+            self._direction_from_z()
         target = (self.tol ** 2) * bb
         it = 0
         while rr > target and it < max_iter:

@@ -110,7 +110,10 @@ class MPSSolver:
                                   serial=(not arch_is_gpu) and self.N <= case.cg_serial_below,
                                   matrix_precision=case.matrix_precision, deficit_cap=case.pnd_deficit_cap,
                                   block_partials=arch_is_gpu,
-                                  release_passes=case.release_passes if case.negative_pressure == "release" else 0)
+                                  release_passes=case.release_passes if case.negative_pressure == "release" else 0,
+                                  preconditioner=case.preconditioner,
+                                  preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
+                                  if case.preconditioner == "multigrid" else None)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
@@ -142,6 +145,7 @@ class MPSSolver:
         self._reduce_acc = ti.field(ti.i32, shape=())   # max |a| as f32 bits (the force bound of choose_dt)
         self._reduce_rel = ti.field(ti.i32, shape=())   # max |u - u_tank| as f32 bits (the shifting's scale)
         self._status = ti.field(ti.i32, shape=len(self.STATUS))
+        self._sort_buf = ti.field(self.real, shape=max(self.n_fluid, 1))   # sort_fluid's gather buffer
         self.motion = case.motion
         self.x0 = None
         if self.motion is not None:  # reference positions of the solid particles (only a moving tank has them)
@@ -172,8 +176,8 @@ class MPSSolver:
         nf = self.n_fluid
         if nf < 2:
             return False
-        # the permutation, computed on the device into the grid's particle list (rebuilt next); the CG's
-        # direction d (assembled afresh every step) holds each gathered component: no field is allocated
+        # the permutation, computed on the device into the grid's particle list (rebuilt next); each component
+        # goes through the solver's own gather buffer
         if self.grid.fluid_order(nf) == 0 and not force:
             return False
         for name, f, components in self.state.per_particle_fields():
@@ -189,14 +193,14 @@ class MPSSolver:
         for i in range(nf):
             j = self.grid.cell_particles[i]
             if ti.static(a >= 0):
-                self.ppe.d[i] = ti.cast(f[j][a], self.real)
+                self._sort_buf[i] = ti.cast(f[j][a], self.real)
             else:
-                self.ppe.d[i] = ti.cast(f[j], self.real)
+                self._sort_buf[i] = ti.cast(f[j], self.real)
         for i in range(nf):
             if ti.static(a >= 0):
-                f[i][a] = ti.cast(self.ppe.d[i], f.dtype)
+                f[i][a] = ti.cast(self._sort_buf[i], f.dtype)
             else:
-                f[i] = ti.cast(self.ppe.d[i], f.dtype)
+                f[i] = ti.cast(self._sort_buf[i], f.dtype)
 
     # -- 2. explicit forces ----------------------------------------------------------------------------------------
     @ti.kernel
