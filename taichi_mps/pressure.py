@@ -139,6 +139,12 @@ class PressureSolver:
                 out[1] = w * self.s.p[j]
         return out
 
+    @ti.func
+    def _row_div_term(self, i, j, xij, r):
+        """One traversal for both sums of a row: the Laplacian row's (``_lap_row_term``) and eq. (5)'s divergence."""
+        lap = self._lap_row_term(i, j, xij, r)
+        return ti.Vector([lap[0], lap[1], self.ops.div_v_term(i, j, xij, r)], dt=self.s.real)
+
     def gamma_for(self, dt: float) -> float:
         """eq. (8)'s gamma for a step of dt: the case's gamma, or (``gamma_dt_ref`` > 0, numerics.gamma_scaling =
         "time") gamma dt / dt_ref, capped at 1: the PND term then relaxes a density error over a fixed physical
@@ -163,15 +169,15 @@ class PressureSolver:
             self.diag[i] = 1.0
             if self.unknown[i]:
                 ti.atomic_add(self.n_unknown[None], 1)
-                div = self.ops.c_grad * self.grid.for_each_neighbour(i, self.s.x, self.ops.div_v_term, 0.0)
+                acc = self.grid.for_each_neighbour(i, self.s.x, self._row_div_term,
+                                                   ti.Vector([0.0, 0.0, 0.0], dt=self.s.real))
+                div = self.ops.c_grad * acc[2]
                 dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
                 if ti.static(self.deficit_cap < 1.0):     # numerics.pnd_deficit_cap (1 = the paper's eq. 8)
                     dn = ti.max(dn, -self.deficit_cap)
                 rhs = (1.0 - gamma) * self.rho / dt * div - gamma * self.rho / (dt * dt) * dn
-                row = self.grid.for_each_neighbour(i, self.s.x, self._lap_row_term,
-                                                   ti.Vector([0.0, 0.0], dt=self.s.real))
-                self.b[i] = -rhs / self.ops.c_lap + row[1]      # b_i
-                diag = row[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
+                self.b[i] = -rhs / self.ops.c_lap + acc[1]      # b_i
+                diag = acc[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
                 self.diag[i] = diag
                 n = self.cnt[i]
                 ti.atomic_max(self.max_row[None], n)
