@@ -149,23 +149,22 @@ impact)  # (~7 min) issue #15/#16/#17 session: the CUDA test; this code against 
       "$out/dambreak3d-sensors-0.01-$v/" 2>/dev/null
   done
   ;;
-mg)  # (~9 min) issue #16: the multigrid preconditioner on the card.  The CUDA test; the paper's size with the
-     # multigrid (default) and with Jacobi, same card, same call; then the paper's 3-D dam break at l0 = 0.01 m with
-     # the wall sensors to t = 1.4 s, at Courant 0.3 (gamma per time) and at the 3-D default Courant 0.1
+mg)  # (~9.5 min) issue #16: the multigrid preconditioners on the card.  The CUDA test; the paper's size with each
+     # preconditioner, same card, same call; then the paper's 3-D dam break at l0 = 0.01 m with the wall sensors to
+     # t = 1.4 s at Courant 0.3 (gamma per time), with the V-cycle and with the additive form
   timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  for pc in multigrid jacobi; do
-    timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 --cg-iters 10 \
+  for pc in multigrid additive jacobi; do
+    timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 8 --warmup 2 --cg-iters 10 \
        --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
   done
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  for v in c0.3 default; do
-    sets=""; lim=${MG_DEFAULT_S:-170}
-    if [ $v = c0.3 ]; then lim=130; sets="--set numerics.courant=0.3 --set numerics.gamma_scaling=time"; fi
-    d=/tmp/runs/dambreak3d-sensors-0.01-mg-$v
-    timeout $lim python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-      --set output.probe_interval=0.001 $sets --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-mg-$v.txt"
-    mkdir -p "$out/dambreak3d-sensors-0.01-mg-$v"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
-      "$out/dambreak3d-sensors-0.01-mg-$v/" 2>/dev/null
+  for pc in ${MG_RUNS:-multigrid additive}; do
+    d=/tmp/runs/dambreak3d-sensors-0.01-$pc-c0.3
+    timeout ${MG_RUN_S:-130} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+      --set output.probe_interval=0.001 --set numerics.courant=0.3 --set numerics.gamma_scaling=time \
+      --set numerics.preconditioner=$pc --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-$pc-c0.3.txt"
+    mkdir -p "$out/dambreak3d-sensors-0.01-$pc-c0.3"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
+      "$out/dambreak3d-sensors-0.01-$pc-c0.3/" 2>/dev/null
   done
   ;;
 esac

@@ -94,9 +94,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # give much below 1e-6 on these systems (its rounding alone leaves that much, pressure.PressureSolver.reachable)
         "cg_tol": ("float", 0.0, _NONNEG),
         "cg_max_iter": ("int", 2000, _POS),
-        # PPE preconditioner (taichi_mps/precond/): jacobi, or multigrid (aggregation on the neighbour grid's cells,
-        # one Jacobi sweep of weight mg_omega around each coarse correction, scaled by mg_correction); auto = multigrid
-        "preconditioner": (("auto", "jacobi", "multigrid"), "auto", None),
+        # PPE preconditioner (taichi_mps/precond/): jacobi; multigrid (aggregation on the neighbour grid's cells,
+        # one Jacobi sweep of weight mg_omega around each coarse correction, scaled by mg_correction); additive
+        # (Jacobi plus the same cycle's correction over the cells, no fine-level sweep); auto = multigrid
+        "preconditioner": (("auto", "jacobi", "multigrid", "additive"), "auto", None),
         "mg_omega": ("float", 0.8, _POS),
         "mg_correction": ("float", 1.8, _POS),
         "cg_check_every": ("int", 0, _NONNEG),    # iterations between residual checks; 0 = auto (1 on CPU, 8 on GPU)

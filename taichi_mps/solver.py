@@ -113,7 +113,7 @@ class MPSSolver:
                                   release_passes=case.release_passes if case.negative_pressure == "release" else 0,
                                   preconditioner=case.preconditioner,
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
-                                  if case.preconditioner == "multigrid" else None)
+                                  if case.preconditioner in ("multigrid", "additive") else None)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it

@@ -76,13 +76,16 @@ def _preconditioner_matrix(s, idx):
     return M
 
 
+@pytest.mark.parametrize("pc", ["multigrid", "additive"])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_multigrid_cycle_is_symmetric_definite_and_conditions_the_ppe(ti64, dim):
+def test_multigrid_cycle_is_symmetric_definite_and_conditions_the_ppe(ti64, dim, pc):
     """The V-cycle M (Jacobi sweeps of the same weight before and after each scaled coarse correction) is symmetric
     and positive definite, as CG needs, and M A has a far smaller condition number than D^-1 A.  Catches pre- and
     post-smoothers that differ, a restriction that is not the prolongation's transpose, a sign error in a coarse
-    residual (indefinite M) and a coarse correction that does nothing (kappa no better than Jacobi's)."""
-    s = _solver(dim, 0.025 if dim == 2 else 0.05)
+    residual (indefinite M) and a coarse correction that does nothing (kappa no better than Jacobi's).  The
+    additive form (Jacobi plus the coarse cycle's correction) must be the same kind of operator."""
+    s = _solver(dim, 0.025 if dim == 2 else 0.05, preconditioner=pc)
+    assert s.ppe.pc.name == pc
     A, b, idx = ppe_system(s, 1e-3)
     M = _preconditioner_matrix(s, idx)
     np.testing.assert_allclose(M, M.T, rtol=1e-10, atol=1e-12 * np.abs(M).max())
@@ -106,9 +109,9 @@ def test_multigrid_cycle_is_symmetric_definite_and_conditions_the_ppe(ti64, dim)
 @pytest.mark.parametrize("dim", [2, 3])
 def test_both_preconditioners_solve_the_dense_system(ti64, dim):
     """Each preconditioner's CG (the serial one-kernel path and the parallel one) gives the dense solve's answer
-    (to 1e-10); the multigrid in under half of Jacobi's iterations on this small system."""
+    (to 1e-10); the multigrid in under half of Jacobi's iterations on this small system, the additive form in fewer."""
     res = {}
-    for pc, below in (("jacobi", 20000), ("jacobi", 0), ("multigrid", 20000), ("multigrid", 0)):
+    for pc, below in [(pc, below) for pc in ("jacobi", "multigrid", "additive") for below in (20000, 0)]:
         s = _solver(dim, 0.025 if dim == 2 else 0.05, preconditioner=pc, cg_serial_below=below)
         assert s.ppe.pc.name == pc and (s.ppe.serial is not None) == (below > 0)
         A, b, idx = ppe_system(s, 1e-3)
@@ -119,9 +122,10 @@ def test_both_preconditioners_solve_the_dense_system(ti64, dim):
         ref = np.linalg.solve(A, b)
         np.testing.assert_allclose(p, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
         res[pc, below] = st.iterations
-    for pc in ("jacobi", "multigrid"):
+    for pc in ("jacobi", "multigrid", "additive"):
         assert abs(res[pc, 20000] - res[pc, 0]) <= 1, res
     assert res["multigrid", 0] < res["jacobi", 0] / 2, res
+    assert res["additive", 0] < 0.9 * res["jacobi", 0], res     # a dead coarse correction would be Jacobi
 
 
 def test_multigrid_iterations_do_not_grow_with_resolution(ti32):
@@ -130,7 +134,7 @@ def test_multigrid_iterations_do_not_grow_with_resolution(ti32):
     while Jacobi's grow with the resolution (so the test would catch a multigrid that decays into Jacobi)."""
     from taichi_mps.config import load_case
     its = {}
-    for pc in ("multigrid", "jacobi"):
+    for pc in ("multigrid", "additive", "jacobi"):
         for l0 in (0.06, 0.04):
             s = MPSSolver(load_case("dambreak", dim=3, overrides={"numerics.l0": l0, "numerics.preconditioner": pc}))
             ppe_system(s, s.choose_dt(0.0))
@@ -140,6 +144,8 @@ def test_multigrid_iterations_do_not_grow_with_resolution(ti32):
             its[pc, l0] = st.iterations
     assert its["multigrid", 0.06] <= 15 and its["multigrid", 0.04] <= 15, its
     assert its["multigrid", 0.04] <= 1.3 * its["multigrid", 0.06], its
+    # the additive form: more iterations, as cheaply bounded (the GPU goal is <= 25 at the paper's size)
+    assert its["additive", 0.06] <= 25 and its["additive", 0.04] <= 1.3 * its["additive", 0.06], its
     assert its["jacobi", 0.04] >= 1.3 * its["jacobi", 0.06], its
     assert its["jacobi", 0.04] > 2 * its["multigrid", 0.04], its
 

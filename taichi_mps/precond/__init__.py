@@ -12,4 +12,10 @@ two things of it:
 from .jacobi import Jacobi
 from .multigrid import CellMultigrid
 
-PRECONDITIONERS = {"jacobi": Jacobi, "multigrid": CellMultigrid}
+
+
+def _additive(ppe, **options):
+    return CellMultigrid(ppe, additive=True, **options)
+
+
+PRECONDITIONERS = {"jacobi": Jacobi, "multigrid": CellMultigrid, "additive": _additive}

@@ -14,6 +14,14 @@ correction, the first from zero, and one Jacobi sweep from zero on the coarsest 
 
     y = omega D^-1 r;  e = V_{l+1}(P^T (r - A y));  y += alpha P e;  z = y + omega D^-1 (r - A y)
 
+``additive`` (numerics.preconditioner = "additive") instead adds the two parts, with no fine-level smoothing sweep
+(no product with A inside the preconditioner):
+
+    z = D^-1 r + P V_1(P^T r)
+
+where V_1 is the same V-cycle over the cell levels.  A sum of two symmetric positive definite operators is one; it
+takes about 1.5x the multiplicative cycle's iterations (measured in docs/study.md) at about half the cost of each.
+
 The pre- and post-smoothers are the same Jacobi sweep, so M is symmetric; it is positive definite while the
 smoothing converges (omega < 2 / lambda_max(D^-1 A), and D^-1 A <= 2 for the diagonally dominant PPE matrix, so
 omega <= 1 is safe) and the scaled coarse correction does (alpha < 2).  alpha > 1 is the over-correction of
@@ -36,7 +44,7 @@ class CellMultigrid:
     name = "multigrid"
     inline = False
 
-    def __init__(self, ppe, omega: float = 0.8, correction: float = 1.8, coarsest: int = 8):
+    def __init__(self, ppe, omega: float = 0.8, correction: float = 1.8, coarsest: int = 8, additive: bool = False):
         if not 0.0 < omega <= 1.0:
             raise ValueError(f"multigrid omega must be in (0, 1], got {omega}")
         if not 0.0 < correction < 2.0:
@@ -47,10 +55,13 @@ class CellMultigrid:
         self.real = s.real
         self.M = 3 ** D                    # stencil slots; slot o <-> offset ((o // 3^a) % 3 - 1)_a
         self.center = (self.M - 1) // 2
+        self.additive = bool(additive)
+        if self.additive:
+            self.name = "additive"
         self.omega = float(omega)
         self.alpha = float(correction)
         R = max(self.ppe.rows, 1)
-        self.y = ti.field(s.real, shape=R)  # the fine level's smoothed value
+        self.y = None if self.additive else ti.field(s.real, shape=R)  # the fine level's smoothed value
         self.z = ti.field(s.real, shape=R)  # M r
         shapes = [tuple(int(n) for n in grid.shape)]
         while math.prod(shapes[-1]) > coarsest and any(n > 1 for n in shapes[-1]):
@@ -69,7 +80,7 @@ class CellMultigrid:
 
     def memory_bytes(self) -> int:
         w = 8 if self.real == ti.f64 else 4
-        return w * (2 * max(self.ppe.rows, 1) + sum((self.M + 3) * n for n in self.sizes))
+        return w * ((1 if self.additive else 2) * max(self.ppe.rows, 1) + sum((self.M + 3) * n for n in self.sizes))
 
     # -- cell arithmetic (level shapes are compile-time constants) -------------------------------------------------
     @ti.func
@@ -160,15 +171,21 @@ class CellMultigrid:
         level (one launch), or inside the serial CG's single-thread loop."""
         cell = ti.static(self.ppe.grid.particle_cell)
         b0 = ti.static(self.bc[0])              # all zero here: the last cycle's level-0 up-loop cleared it
-        for i in range(self.ppe.rows):          # pre-smoothing from zero
-            yi = ti.cast(0.0, self.real)
-            if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
-                yi = self.omega * self.ppe.r[i] / self.ppe.diag[i]
-            self.y[i] = yi
-        for i in range(self.ppe.rows):          # restriction of its residual: sum over each cell
-            I = cell[i]
-            if self.ppe.unknown[i] and I >= 0:
-                b0[I] += self.ppe.r[i] - self.ppe._apply(i, self.y)
+        if ti.static(self.additive):
+            for i in range(self.ppe.rows):      # the residual itself restricted: sum over each cell
+                I = cell[i]
+                if self.ppe.unknown[i] and I >= 0:
+                    b0[I] += self.ppe.r[i]
+        else:
+            for i in range(self.ppe.rows):      # pre-smoothing from zero
+                yi = ti.cast(0.0, self.real)
+                if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
+                    yi = self.omega * self.ppe.r[i] / self.ppe.diag[i]
+                self.y[i] = yi
+            for i in range(self.ppe.rows):      # restriction of its residual: sum over each cell
+                I = cell[i]
+                if self.ppe.unknown[i] and I >= 0:
+                    b0[I] += self.ppe.r[i] - self.ppe._apply(i, self.y)
         if ti.static(self.L > 1):
             for I in range(self.sizes[0]):          # the cells pre-smoothed (coarser levels: in the loop above them)
                 d = self.S[0][self.center, I]
@@ -227,17 +244,29 @@ class CellMultigrid:
                 if ti.static(l == 0):
                     bl[I] = 0.0                  # cleared for the next cycle's restriction (only I reads it)
         e0 = ti.static(self.ec[0])
-        for i in range(self.ppe.rows):          # prolongation of the cells' correction
-            I = cell[i]
-            if self.ppe.unknown[i] and I >= 0:
-                self.y[i] += self.alpha * e0[I]
-        for i in range(self.ppe.rows):          # post-smoothing, and r.z
-            zi = ti.cast(0.0, self.real)
-            if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
-                ri = self.ppe.r[i]
-                zi = self.y[i] + self.omega * (ri - self.ppe._apply(i, self.y)) / self.ppe.diag[i]
-                self.ppe._add(self.ppe.rz_new, 0, i, ti.cast(ri, ti.f64) * zi)
-            self.z[i] = zi
+        if ti.static(self.additive):
+            for i in range(self.ppe.rows):      # Jacobi plus the cells' correction, and r.z
+                zi = ti.cast(0.0, self.real)
+                I = cell[i]
+                if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
+                    ri = self.ppe.r[i]
+                    zi = ri / self.ppe.diag[i]
+                    if I >= 0:
+                        zi += e0[I]
+                    self.ppe._add(self.ppe.rz_new, 0, i, ti.cast(ri, ti.f64) * zi)
+                self.z[i] = zi
+        else:
+            for i in range(self.ppe.rows):      # prolongation of the cells' correction
+                I = cell[i]
+                if self.ppe.unknown[i] and I >= 0:
+                    self.y[i] += self.alpha * e0[I]
+            for i in range(self.ppe.rows):      # post-smoothing, and r.z
+                zi = ti.cast(0.0, self.real)
+                if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
+                    ri = self.ppe.r[i]
+                    zi = self.y[i] + self.omega * (ri - self.ppe._apply(i, self.y)) / self.ppe.diag[i]
+                    self.ppe._add(self.ppe.rz_new, 0, i, ti.cast(ri, ti.f64) * zi)
+                self.z[i] = zi
         self.ppe._fold(self.ppe.rz_new, 0)
 
     @ti.kernel
