@@ -44,7 +44,7 @@ class CellMultigrid:
     name = "multigrid"
     inline = False
 
-    def __init__(self, ppe, omega: float = 0.8, correction: float = 1.8, coarsest: int = 8, additive: bool = False):
+    def __init__(self, ppe, omega: float = 0.8, correction: float = 1.8, coarsest: int = 64, additive: bool = False):
         if not 0.0 < omega <= 1.0:
             raise ValueError(f"multigrid omega must be in (0, 1], got {omega}")
         if not 0.0 < correction < 2.0:
