@@ -157,3 +157,20 @@ def test_unsafe_multigrid_weights_are_refused(bad):
     from taichi_mps.errors import CaseError
     with pytest.raises(CaseError, match="mg_"):
         resolve({**RAW, "numerics": {**RAW["numerics"], "l0": 0.05, **bad}}, 2)
+
+
+@pytest.mark.parametrize("pc", ["multigrid", "additive"])
+def test_a_grid_of_one_level_still_solves(ti64, pc):
+    """A scene whose whole cell grid is already at most the coarsest size has one level: the cycle is then Jacobi
+    around an (approximate) solve on the cells, and the CG still gives the dense answer.  Catches the
+    single-level path (no coarse fields at all) reading a field it does not have."""
+    raw = {"geometry": {"tank": [0.3, 0.3, 0.3], "headroom": 0.1,
+                        "fluid": [{"min": [0, 0, 0], "max": [0.3, 0.3, 0.2]}]},
+           "numerics": {"l0": 0.05, "precision": "f64", "cg_tol": 1e-10, "preconditioner": pc}}
+    s = MPSSolver(resolve(raw, 2))
+    assert s.ppe.pc.L == 1
+    A, b, idx = ppe_system(s, 1e-3)
+    s.state.p.fill(0.0)
+    assert s.ppe.cg().converged
+    ref = np.linalg.solve(A, b)
+    np.testing.assert_allclose(s.state.p.to_numpy()[idx], ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
