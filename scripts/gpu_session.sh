@@ -151,20 +151,29 @@ impact)  # (~7 min) issue #15/#16/#17 session: the CUDA test; this code against 
   ;;
 mg)  # (~9.5 min) issue #16: the multigrid preconditioners on the card.  The CUDA test; the paper's size with each
      # preconditioner, same card, same call; then the paper's 3-D dam break at l0 = 0.01 m with the wall sensors to
-     # t = 1.4 s at Courant 0.3 (gamma per time), with the V-cycle and with the additive form
+     # t = 1.4 s at Courant 0.3 (gamma per time); then 3-D still water at l0 = 12.5 mm at Courant 0.1 and 0.3
   timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for pc in multigrid additive jacobi; do
     timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 8 --warmup 2 --cg-iters 10 \
        --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
   done
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  for pc in ${MG_RUNS:-multigrid additive}; do
+  for pc in ${MG_RUNS:-multigrid}; do
     d=/tmp/runs/dambreak3d-sensors-0.01-$pc-c0.3
     timeout ${MG_RUN_S:-130} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
       --set output.probe_interval=0.001 --set numerics.courant=0.3 --set numerics.gamma_scaling=time \
       --set numerics.preconditioner=$pc --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-$pc-c0.3.txt"
     mkdir -p "$out/dambreak3d-sensors-0.01-$pc-c0.3"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
       "$out/dambreak3d-sensors-0.01-$pc-c0.3/" 2>/dev/null
+  done
+  # still water in 3-D at a resolution the CPU cannot reach (l0 = 12.5 mm, 20 particles over the side probe's
+  # depth): the probes at Courant 0.1 (the 3-D default) and 0.3 with gamma per time
+  for v in c0.1 c0.3; do
+    sets="--set numerics.courant=0.1"; [ $v = c0.3 ] && sets="--set numerics.courant=0.3 --set numerics.gamma_scaling=time"
+    d=/tmp/runs/hydrostatic3d-0.0125-$v
+    timeout 70 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $sets --out $d --quiet \
+      2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125-$v.txt"
+    mkdir -p "$out/hydrostatic3d-0.0125-$v"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125-$v/" 2>/dev/null
   done
   ;;
 esac
