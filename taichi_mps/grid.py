@@ -244,17 +244,7 @@ class NeighbourGrid:
     def reduce_near_point(self, pt, x: ti.template(), task: ti.template(), init):
         """Sum ``task(j, x_j - pt, r)`` over the particles j bucketed in the 3^D cells around the point ``pt`` (a
         probe point, not a particle); the task makes the radius cut."""
-        acc = init
-        cp = self.cell_coord(pt)
-        for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim))):
-            c = cp + off
-            if self.in_grid(c):
-                cid = self.cell_id(c)
-                for k in range(self.cell_start[cid], self.cell_start[cid + 1]):
-                    j = self.cell_particles[k]
-                    d = x[j] - pt
-                    acc += task(j, d, d.norm())
-        return acc
+        return self._traverse(-1, pt, x, task, init, 0, True)
 
     @ti.func
     def for_each_neighbour(self, i, x: ti.template(), task: ti.template(), init):
@@ -267,21 +257,32 @@ class NeighbourGrid:
 
     @ti.func
     def reduce_neighbours(self, i, x: ti.template(), task: ti.template(), init, op: ti.template()):
-        """Sum ``task(i, j, x_ij, r)`` over every j != i in the 3^D cells around i, where x_ij = x_j - x_i.
+        """Sum (op 0) or minimum (op 1) of ``task(i, j, x_ij, r)`` over every j != i in the 3^D cells around i,
+        where x_ij = x_j - x_i.
 
         The task is responsible for the radius cut (its kernel is 0 beyond its effective radius).
         """
+        return self._traverse(i, x[i], x, task, init, op, False)
+
+    @ti.func
+    def _traverse(self, i, pt, x: ti.template(), task: ti.template(), init, op: ti.template(),
+                  point: ti.template()):
+        """The one cell loop behind every neighbour reduction: the particles bucketed in the 3^D cells around
+        ``pt``, each cell bounds-checked per axis.  ``point``: pt is a probe point and the task takes (j, d, r);
+        else pt = x_i, particle i itself is skipped and the task takes (i, j, x_ij, r)."""
         acc = init
-        xi = x[i]
-        ci = self.cell_coord(xi)
+        cp = self.cell_coord(pt)
         for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim))):
-            c = ci + off
+            c = cp + off
             if self.in_grid(c):
                 cid = self.cell_id(c)
                 for k in range(self.cell_start[cid], self.cell_start[cid + 1]):
                     j = self.cell_particles[k]
-                    if j != i:
-                        xij = x[j] - xi
+                    if ti.static(point):
+                        d = x[j] - pt
+                        acc += task(j, d, d.norm())
+                    elif j != i:
+                        xij = x[j] - pt
                         r = xij.norm()
                         if ti.static(op == 0):
                             acc += task(i, j, xij, r)
