@@ -19,6 +19,9 @@ _API = {"init", "load_case", "run", "Simulation", "Case"}
 
 
 def __getattr__(name):
+    if name in ("load_case", "Case"):       # the case loader needs no Taichi
+        from . import config
+        return getattr(config, name)
     if name in _API:
         from . import api
         return getattr(api, name)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from .config import Case, load_case  # noqa: F401  (re-exported)
 from .errors import ArchError, CaseError
+from .simulation import Simulation as _SimulationBase   # imports taichi (not started): the API is loaded on first use
 
 
 def init(arch: str = "auto", precision: str = "f32", threads: int | None = None, debug: bool = False) -> str:
@@ -78,20 +79,20 @@ def _as_case(case, dim=None, overrides=()) -> Case:
     return load_case(str(case), dim=dim, overrides=overrides)
 
 
-class Simulation:
-    """A run you step yourself: ``tm.Simulation(case_or_name, out=None, ...)``; see
-    :class:`taichi_mps.simulation.Simulation` for ``step``, ``advance_to``, ``run``, ``probes``, ``summary`` and
-    ``close``.  ``out``: None (in memory), ``"auto"``, or a run folder (``overwrite`` to reuse a non-empty one)."""
+class Simulation(_SimulationBase):
+    """A run you step yourself: ``tm.Simulation(case_or_name, out=None, ...)``, a
+    :class:`taichi_mps.simulation.Simulation` (``step``, ``advance_to``, ``run``, ``probes``, ``summary``,
+    ``close``) that loads the case by name, starts Taichi if nobody did and makes the run folder.  ``out``: None (in
+    memory), ``"auto"``, or a run folder (``overwrite`` to reuse a non-empty one)."""
 
-    def __new__(cls, case, out=None, *, dim: int | None = None, overrides=(), arch: str | None = None,
-                overwrite: bool = False, render: bool = False, checkpoint_every=None, log=print):
-        from .simulation import Simulation as _Sim, parse_every
+    def __init__(self, case, out=None, *, dim: int | None = None, overrides=(), arch: str | None = None,
+                 overwrite: bool = False, render: bool = False, checkpoint_every=None, log=print):
+        from .simulation import parse_every
         c = _as_case(case, dim, overrides)
         used = _ensure_taichi(c, arch)
         every = parse_every(checkpoint_every) if checkpoint_every is not None else None
-        sim = _Sim(c, _run_dir(c, out, overwrite), arch=used, render=render, checkpoint_every=every, log=log)
-        _LIVE.add(sim)
-        return sim
+        super().__init__(c, _run_dir(c, out, overwrite), arch=used, render=render, checkpoint_every=every, log=log)
+        _LIVE.add(self)
 
 
 def run(case, out=None, *, dim: int | None = None, overrides=(), arch: str | None = None, overwrite: bool = False,

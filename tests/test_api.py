@@ -86,6 +86,8 @@ def test_api_run_writes_the_cli_run_folder(tmp_path):
 
 def test_simulation_steps_and_closes():
     with tm.Simulation("hydrostatic", overrides={"numerics.l0": 0.05}, log=lambda m: None) as sim:
+        from taichi_mps.simulation import Simulation as Base
+        assert isinstance(sim, tm.Simulation) and isinstance(sim, Base)    # what the user made is what they get
         info = sim.step()
         assert info.dt > 0 and sim.t == pytest.approx(info.dt)
         sim.advance_to(0.05)
