@@ -1,4 +1,5 @@
-"""Off-screen GGUI frames: particles coloured by pressure, speed or kind, with a colour bar, walls faint or clipped.
+"""Off-screen GGUI frames: particles coloured by pressure, speed or kind, the tank's outline, walls faint or clipped,
+and a caption and a colour bar with tick values written on by matplotlib (no GUI window decorations).
 
 Used by ``--render`` during a run (frames from the solver's arrays) and by ``python -m taichi_mps render RUN_DIR``
 (frames from saved snapshots).  GGUI draws through Vulkan: on a GPU server the NVIDIA driver's, on a CPU-only machine
@@ -33,6 +34,48 @@ def colour_map(v: np.ndarray) -> np.ndarray:
     k = np.minimum(v.astype(int), len(_ANCHORS) - 2)
     f = (v - k)[:, None]
     return ((1 - f) * _ANCHORS[k] + f * _ANCHORS[k + 1]).astype(np.float32)
+
+
+def tank_edges(case) -> np.ndarray:
+    """Segment end points (2E, 3) of the tank's outline in the render's 3-D frame (z up; 2-D cases in the x-z
+    plane at y = 0): the floor and walls, and the lid when the tank has one."""
+    if case.dim == 2:
+        L, H = case.tank[0], case.tank[1]
+        corners = [(0, 0), (L, 0), (L, 0), (L, H), (0, 0), (0, H)] + ([(0, H), (L, H)] if case.lid else [])
+        return np.array([(x, 0.0, z) for x, z in corners], np.float32)
+    L, W, H = case.tank
+    out = []
+    for a, b in (((0, 0), (L, 0)), ((L, 0), (L, W)), ((L, W), (0, W)), ((0, W), (0, 0))):
+        out += [(*a, 0.0), (*b, 0.0), (*a, H), (*b, H)]           # floor edge and top edge
+        out += [(*a, 0.0), (*a, H)]                                # vertical edge
+    return np.array(out, np.float32)
+
+
+def annotate(png: Path, caption: str, bar=None):
+    """Write the caption (top left) and a colour bar with tick values and its label (right) onto a rendered frame,
+    with matplotlib: plain text on the picture, no window decorations.  ``bar``: (name, unit, scale, vmax) or None."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colorbar import ColorbarBase
+    from matplotlib.colors import ListedColormap, Normalize
+    img = plt.imread(png)
+    h, w = img.shape[:2]
+    fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.imshow(img, interpolation="nearest")
+    ax.set_axis_off()
+    fs = max(7.0, h / 45)
+    fig.text(0.012, 0.975, caption, ha="left", va="top", fontsize=fs, color="0.1")
+    if bar is not None:
+        name, unit, scale, vmax = bar
+        cax = fig.add_axes([0.64, 0.085, 0.33, 0.028])       # bottom right, below the tank in the default views
+        cmap = ListedColormap(colour_map(np.linspace(0.0, 1.0, 256)))
+        cb = ColorbarBase(cax, cmap=cmap, norm=Normalize(0.0, vmax * scale), orientation="horizontal")
+        cb.ax.tick_params(labelsize=0.85 * fs, colors="0.1")
+        fig.text(0.63, 0.099, f"{name} ({unit})", ha="right", va="center", fontsize=0.9 * fs, color="0.1")
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
 
 
 def default_camera(case):
@@ -85,26 +128,16 @@ class FrameRenderer:
         self.cf = ti.Vector.field(3, ti.f32, shape=self.n)
         self.xw = ti.Vector.field(3, ti.f32, shape=self.n)
         self.cw = ti.Vector.field(3, ti.f32, shape=self.n)
-        M = 32
-        self.bar_v = ti.Vector.field(2, ti.f32, shape=2 * (M + 1))
-        self.bar_c = ti.Vector.field(3, ti.f32, shape=2 * (M + 1))
-        self.bar_i = ti.field(ti.i32, shape=6 * M)
-        x0, x1, y0, y1 = 0.93, 0.955, 0.12, 0.82
-        s = np.linspace(0, 1, M + 1)
-        v = np.zeros((2 * (M + 1), 2), np.float32)
-        v[0::2, 0], v[1::2, 0] = x0, x1
-        v[0::2, 1] = v[1::2, 1] = y0 + s * (y1 - y0)
-        self.bar_v.from_numpy(v)
-        self.bar_c.from_numpy(np.repeat(colour_map(s), 2, axis=0))
-        idx = []
-        for k in range(M):
-            a, b, c, d = 2 * k, 2 * k + 1, 2 * k + 2, 2 * k + 3
-            idx += [a, b, c, b, d, c]
-        self.bar_i.from_numpy(np.array(idx, np.int32))
+        edges = tank_edges(case)
+        self.tank_v = ti.Vector.field(3, ti.f32, shape=len(edges))   # the tank's outline, drawn in every frame
+        self.tank_v.from_numpy(edges)
         self.pos, self.look, self.up = default_camera(case)
         H = max(b.hi[-1] for b in case.fluid)
         self.vmax = r["max_value"] or (case.density * case.gravity * H if r["field"] == "pressure" else case.u_ref)
         self.frame_times = []
+
+    def caption(self, t: float) -> str:
+        return f"{self.case.name}  {self.case.dim}-D  l0 = {self.case.l0:g} m  t = {t:.3f} s"
 
     def _walls_visible(self, x: np.ndarray) -> np.ndarray:
         mode = self.case.render["walls"]
@@ -163,19 +196,13 @@ class FrameRenderer:
             buf[:nw] = x[wl]
             self.xw.from_numpy(buf)
             self.scene.particles(self.xw, radius=0.6 * r, color=(0.78, 0.78, 0.80), index_count=nw)
+        self.scene.lines(self.tank_v, width=2.0, color=(0.35, 0.35, 0.40))
         self.canvas.set_background_color((1.0, 1.0, 1.0))
         self.canvas.scene(self.scene)
-        if field != "kind":
-            self.canvas.triangles(self.bar_v, indices=self.bar_i, per_vertex_color=self.bar_c)
-            name, unit, scale = FIELD_LABEL[field]
-            gui = self.window.get_gui()
-            with gui.sub_window(f"{name} ({unit})", 0.80, 0.02, 0.19, 0.09):
-                gui.text(f"0 .. {self.vmax * scale:.3g} {unit}")
-            with gui.sub_window("run", 0.01, 0.02, 0.42, 0.09):
-                gui.text(f"{self.case.name} {self.case.dim}-D  l0 {self.case.l0:g} m  t = {t:.3f} s")
         path = Path(path)
         tmp = path.with_name(path.stem + ".tmp.png")
         self.window.save_image(str(tmp))
+        annotate(tmp, self.caption(t), None if field == "kind" else (*FIELD_LABEL[field], self.vmax))
         tmp.replace(path)
         dt = time.perf_counter() - t0
         self.frame_times.append(dt)

@@ -113,6 +113,27 @@ def test_run_renders_frames(snap_run):
     assert len(frames) == s["frames"] >= 5
     non_white, coloured = _not_blank(frames[-1])
     assert non_white > 0.02 and coloured > 0.01, (non_white, coloured)
+    _caption_and_bar_drawn_cleanly(frames[-1])
+
+
+def _caption_and_bar_drawn_cleanly(png: Path):
+    """The caption (top left) is plain dark text on the white background, with no GUI window chrome (an ImGui
+    panel is a solid band: most pixels of its rows dark), and the horizontal colour bar (bottom right) shows the
+    colour map's full range."""
+    import matplotlib.pyplot as plt
+    img = plt.imread(png)[..., :3]
+    h, w = img.shape[:2]
+    top = img[: int(0.06 * h), : int(0.45 * w)]
+    ink = np.any(top < 0.5, axis=2)
+    assert 0.005 < ink.mean() < 0.3, ink.mean()                 # text strokes, not an empty or filled box
+    assert np.any(top < 0.5, axis=2).mean(axis=1).max() < 0.6    # no solid title bar
+    bar = img[int(0.88 * h): int(0.91 * h), int(0.65 * w): int(0.96 * w)]
+    spread = bar.max(axis=2) - bar.min(axis=2)
+    assert (spread > 0.3).mean() > 0.5                          # the colour map, saturated, across the bar
+    # the map's two ends are there: dark blue-violet at the left, red at the right
+    row = bar[bar.shape[0] // 2]
+    assert row[: len(row) // 10, 2].mean() > row[: len(row) // 10, 0].mean()
+    assert row[-len(row) // 10:, 0].mean() > row[-len(row) // 10:, 2].mean()
 
 
 def test_render_subcommand_from_snapshots(snap_run, tmp_path):
@@ -124,6 +145,17 @@ def test_render_subcommand_from_snapshots(snap_run, tmp_path):
     frames = sorted((tmp_path / "fr").glob("*.png"))
     assert len(frames) == 5
     assert _not_blank(frames[-1])[0] > 0.02
+    _caption_and_bar_drawn_cleanly(frames[-1])
+    _tank_outline_drawn(frames[-1])
+
+
+def _tank_outline_drawn(png: Path):
+    """Snapshots hold only the fluid by default: the tank is still there, as its outline (a long dark grey
+    horizontal line, the floor, across most of the frame's width)."""
+    import matplotlib.pyplot as plt
+    img = plt.imread(png)[..., :3]
+    grey = np.all((img > 0.2) & (img < 0.5), axis=2) & ((img.max(axis=2) - img.min(axis=2)) < 0.1)
+    assert grey.mean(axis=1).max() > 0.5
 
 
 def test_plot_subcommand(snap_run):
