@@ -1,7 +1,7 @@
 """Aggregation multigrid on the neighbour grid's cells: the PPE preconditioner for large systems.
 
 Aggregates.  The first coarse level has one unknown per cell of the neighbour grid: the PPE rows (fluid and wall
-particles) that the cell holds, about (re/l0)^D = 9 in 3-D and 4 in 2-D at re = 2.1 l0.  The prolongation P is
+particles) that the cell holds, about (re/l0)^D: 9 in 3-D (re = 2.1 l0), 9.6 in 2-D (re = 3.1 l0).  The prolongation P is
 piecewise constant (a particle takes its cell's value), so the Galerkin operator A_1 = P^T A P is a sum of A's
 entries: A_1[I, J] = sum of A_ij over i in cell I, j in cell J.  The cell size is the largest effective radius, so a
 cell couples only to the 3^D cells around it: A_1 is a 3^D-point stencil on the dense cell grid, stored slot-major
@@ -20,17 +20,17 @@ correction, the first from zero, and one Jacobi sweep from zero on the coarsest 
     z = D^-1 r + P V_1(P^T r)
 
 where V_1 is the same V-cycle over the cell levels.  A sum of two symmetric positive definite operators is one; it
-takes about 1.5x the multiplicative cycle's iterations (measured in docs/study.md) at about half the cost of each.
+takes about 1.5x the multiplicative cycle's iterations at a bit over half the cost of each (docs/study.md).
 
 The pre- and post-smoothers are the same Jacobi sweep, so M is symmetric; it is positive definite while the
 smoothing converges (omega < 2 / lambda_max(D^-1 A), and D^-1 A <= 2 for the diagonally dominant PPE matrix, so
 omega <= 1 is safe) and the scaled coarse correction does (alpha < 2).  alpha > 1 is the over-correction of
 unsmoothed aggregation (Blaheta 1986, Vanek 1995, Braess 1995): a piecewise constant P represents a smooth error with
-about twice its energy per merged dimension, so the Galerkin coarse problem under-corrects it by about half.  The
-measured iterations of omega and alpha are in docs/study.md.
+about twice its energy, so the Galerkin coarse problem under-corrects it by about half.  The measured iterations
+for other omega and alpha are in docs/method.md ("PPE preconditioners"), the times in docs/study.md.
 
-On the coarse levels the pre-smoothed value and the corrected one are recomputed where they are read (a cell and
-its 3^D neighbours), so a level stores only its stencil, right-hand side and answer.  The whole cycle is one ti.func
+A coarse level stores its stencil, right-hand side, pre-smoothed value and answer; the corrected value (pre-smoothed
+plus alpha times the parent's answer) is recomputed where the post-smoothing reads it.  The whole cycle is one ti.func
 of top-level loops: one kernel launch per application on the parallel path, and the body of the one-kernel serial
 CG as is (cg_serial.py).
 """
