@@ -168,8 +168,10 @@ AUTO_SURFACE_PRESSURE = {2: "zero", 3: "extrapolated"}
 # (radius 2.1 l0, 32 neighbours) the same pair grows the dam break's volume by 3.6-5 % (0.37 % without), so 3-D
 # keeps the p^ form without shifting until a finer run says otherwise
 AUTO_GRADIENT = {2: "sum", 3: "pmin"}
-AUTO_COURANT = {2: 0.3, 3: 0.1}
-AUTO_GAMMA_SCALING = {2: "time", 3: "step"}
+# Courant 0.3 with gamma per time in both dimensions: in 3-D still water at l0 = 0.025 m it reads within 0.8 points of
+# Courant 0.1 in a third of the steps, and the 3-D dam break's P1 and volume are as good or better (docs/study.md)
+AUTO_COURANT = {2: 0.3, 3: 0.3}
+AUTO_GAMMA_SCALING = {2: "time", 3: "time"}
 AUTO_SHIFTING = {2: "xu", 3: "none"}
 AUTO_PRECONDITIONER = "multigrid"
 

@@ -85,8 +85,10 @@ def hydrostatic_3d():
 
 @pytest.mark.slow
 def test_hydrostatic_3d_coarse(ti32):
-    """3-D still water at l0 = 0.05 m (10 layers; the size CI can afford).  Measured: bottom -2.9 % of rho g H, RMS
-    2.3 %, volume drift +0.26 % (README); at the case's default l0 = 0.025 m it reads -0.17 % (one 9-minute run)."""
+    """3-D still water at l0 = 0.05 m (10 layers; the size CI can afford), at the default Courant 0.3.  Measured:
+    probes -2.1 / +2.2 / +5.2 % of rho g depth, RMS 2.5 %, volume drift +0.33 % (docs/study.md); at the case's
+    default l0 = 0.025 m they read +0.0 / +2.1 / +1.3 %.  Catches a missing hydrostatic ghost shift or wall row
+    (tens of percent), a PND source of the wrong sign (the water compresses or swells by more than 1 %)."""
     case, s, pairs, bottom, n_start, n_end, H = hydrostatic_3d()
     assert s.excluded == 0
     assert abs(bottom[:, 0].mean() / (RHO * G * H) - 1) < 0.045, bottom[:, 0].mean()
