@@ -1,4 +1,4 @@
-"""Step 6: the pressure Poisson equation with the mixed source term (seed paper eq. 8), solved by Jacobi-PCG.
+"""Step 6: the pressure Poisson equation with the mixed source term (seed paper eq. 8), solved by preconditioned CG.
 
 Discretisation.  With the Laplacian model eq. (6), c = 2D / (n0 lambda) and W_ij = W(r_ij; re_lap),
 
@@ -19,7 +19,8 @@ column index and weight of slot k of every row are contiguous in memory), assemb
 the fluid and wall particles, which ``geometry.build_particles`` puts before the ghosts: the matrix and the CG
 vectors are not allocated for ghost particles, which are never unknowns.
 
-CG: Jacobi preconditioner (z = r / diag, formed where it is used, never stored), warm start from the last pressure,
+CG: the case's preconditioner (``numerics.preconditioner``, taichi_mps/precond/: Jacobi, formed where it is used and
+never stored, or the multigrid on the grid's cells, whose z = M r is a kernel of its own), warm start from the last pressure,
 relative tolerance |r| <= tol |b|, work fields allocated once, alpha/beta/residual kept in 0-D device fields (dot
 products accumulated in f64), residual read by the host only every ``check_every`` iterations.  On a GPU the dot
 products go through partial sums of 32 rows, one warp (``block_partials``, reduce.py): an f64 sum that every row
