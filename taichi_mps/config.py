@@ -96,7 +96,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "cg_max_iter": ("int", 2000, _POS),
         # PPE preconditioner (taichi_mps/precond/): jacobi; multigrid (aggregation on the neighbour grid's cells,
         # one Jacobi sweep of weight mg_omega around each coarse correction, scaled by mg_correction); additive
-        # (Jacobi plus the same cycle's correction over the cells, no fine-level sweep); auto = multigrid
+        # (Jacobi plus the same cycle's correction over the cells, no fine-level sweep); auto = additive where the CG
+        # runs as one serial kernel (small CPU scenes), multigrid otherwise: the faster of the two on every case
+        # measured (docs/study.md); summary.json names the one used
         "preconditioner": (("auto", "jacobi", "multigrid", "additive"), "auto", None),
         "mg_omega": ("float", 0.8, _POS),
         "mg_correction": ("float", 1.8, _POS),
@@ -173,7 +175,6 @@ AUTO_GRADIENT = {2: "sum", 3: "pmin"}
 AUTO_COURANT = {2: 0.3, 3: 0.3}
 AUTO_GAMMA_SCALING = {2: "time", 3: "time"}
 AUTO_SHIFTING = {2: "xu", 3: "none"}
-AUTO_PRECONDITIONER = "multigrid"
 
 TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
             "reference": ("str", "", None)}
@@ -468,8 +469,6 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     if nu["gamma_scaling"] == "auto":
         nu["gamma_scaling"] = AUTO_GAMMA_SCALING[dim]
     nu["cg_tol"] = nu["cg_tol"] or AUTO_CG_TOL[nu["precision"]]
-    if nu["preconditioner"] == "auto":
-        nu["preconditioner"] = AUTO_PRECONDITIONER
     if not nu["mg_omega"] <= 1.0:
         raise CaseError(f"numerics.mg_omega: {nu['mg_omega']:g} lets the Jacobi smoother diverge (D^-1 A reaches 2); "
                         "use 0 < mg_omega <= 1")

@@ -103,17 +103,20 @@ class MPSSolver:
                              case.clamp_negative_pressure, case.gradient)
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
+        serial_cg = (not arch_is_gpu) and self.N <= case.cg_serial_below
+        # auto: the additive form on the serial small-scene path, the V-cycle elsewhere (docs/study.md)
+        pc = case.preconditioner if case.preconditioner != "auto" else ("additive" if serial_cg else "multigrid")
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
                                   case.compressibility, slots, self.lat_lap.neighbours, case.cg_tol,
                                   case.cg_max_iter, check,
                                   moving_tank=case.motion is not None,
-                                  serial=(not arch_is_gpu) and self.N <= case.cg_serial_below,
+                                  serial=serial_cg,
                                   matrix_precision=case.matrix_precision, deficit_cap=case.pnd_deficit_cap,
                                   block_partials=arch_is_gpu,
                                   release_passes=case.release_passes if case.negative_pressure == "release" else 0,
-                                  preconditioner=case.preconditioner,
+                                  preconditioner=pc,
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
-                                  if case.preconditioner in ("multigrid", "additive") else None)
+                                  if pc in ("multigrid", "additive") else None)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it

@@ -17,7 +17,7 @@ def test_escaping_particles_excluded_under_debug(ti_debug, dim):
     s = MPSSolver(resolve(RAW, dim))
     # the default multigrid with coarse levels runs bounds-checked too: its cell lookups of excluded particles (cell
     # -1) and its neighbour-cell indices on every level
-    assert s.ppe.pc.name == "multigrid" and s.ppe.pc.L >= 2
+    assert s.ppe.pc.name in ("multigrid", "additive") and s.ppe.pc.L >= 2
     kind = s.particles.kind
     v = np.zeros((s.N, dim), np.float32)
     idx = np.where(kind == FLUID)[0]

@@ -174,3 +174,17 @@ def test_a_grid_of_one_level_still_solves(ti64, pc):
     assert s.ppe.cg().converged
     ref = np.linalg.solve(A, b)
     np.testing.assert_allclose(s.state.p.to_numpy()[idx], ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
+
+
+def test_auto_picks_by_the_cg_path(ti64):
+    """numerics.preconditioner = "auto" (the default): the additive form where the CG runs as one serial kernel
+    (small CPU scenes), the V-cycle on the parallel path (large scenes, CUDA), as measured fastest in
+    docs/study.md; a named preconditioner is taken as named."""
+    raw = {"geometry": RAW["geometry"], "numerics": {"l0": 0.05, "precision": "f64"}}
+    assert resolve(raw, 2).preconditioner == "auto"
+    assert MPSSolver(resolve(raw, 2)).ppe.pc.name == "additive"
+    raw["numerics"]["cg_serial_below"] = 0
+    assert MPSSolver(resolve(raw, 2)).ppe.pc.name == "multigrid"
+    assert MPSSolver(resolve(raw, 2), gpu_path=True).ppe.pc.name == "multigrid"
+    raw["numerics"]["preconditioner"] = "jacobi"
+    assert MPSSolver(resolve(raw, 2)).ppe.pc.name == "jacobi"
