@@ -190,9 +190,11 @@ def test_ppe_f16_matrix_is_symmetric_definite_and_close(ti64, dim):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_serial_and_parallel_cg_agree(ti64, dim):
     """The one-kernel serial CG (small CPU problems) and the parallel kernels (CUDA, large problems) share their row
-    functions: on the same system they take the same iterations and give the same pressure."""
+    functions: on the same system they take the same iterations and give the same pressure.  The preconditioner is
+    named, since "auto" picks a different one for each path (each preconditioner on both: test_precond.py)."""
     raw = {"geometry": {"tank": [0.5, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.5, 0.3, 0.3]}]},
-           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-10}}
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "cg_tol": 1e-10,
+                        "preconditioner": "multigrid"}}
     out = {}
     for below in (20000, 0):
         raw["numerics"]["cg_serial_below"] = below
