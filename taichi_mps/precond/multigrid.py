@@ -112,6 +112,24 @@ class CellMultigrid:
         return ok
 
     @ti.func
+    def _child(self, cK, ch):
+        """Coordinates of child ch (0 .. 2^D - 1, one bit per axis) of coarse cell cK."""
+        cI = 2 * cK
+        for a in ti.static(range(self.D)):
+            cI[a] += (ch >> a) & 1
+        return cI
+
+    @ti.func
+    def _sweep_from_zero(self, l: ti.template(), I, b):
+        """One damped-Jacobi sweep from zero on cell I of level l for right-hand side b: omega b / D_I (0 for an
+        empty cell)."""
+        d = self.S[l][self.center, I]
+        v = ti.cast(0.0, self.real)
+        if d > 0:
+            v = self.omega * b / d
+        return v
+
+    @ti.func
     def _slot(self, off):
         """Stencil slot of offset off in {-1, 0, 1}^D."""
         o = 0
@@ -151,9 +169,7 @@ class CellMultigrid:
                 cK = self._coord(l + 1, K)
                 v = ti.Vector.zero(self.real, self.M)
                 for ch in range(2 ** self.D):
-                    cI = 2 * cK
-                    for a in ti.static(range(self.D)):
-                        cI[a] += (ch >> a) & 1
+                    cI = self._child(cK, ch)
                     if self._inside(l, cI):
                         I = self._flat(l, cI)
                         if Sf[self.center, I] != 0:
@@ -188,21 +204,15 @@ class CellMultigrid:
                     b0[I] += self.ppe.r[i] - self.ppe._apply(i, self.y)
         if ti.static(self.L > 1):
             for I in range(self.sizes[0]):          # the cells pre-smoothed (coarser levels: in the loop above them)
-                d = self.S[0][self.center, I]
-                v = ti.cast(0.0, self.real)
-                if d > 0:
-                    v = self.omega * b0[I] / d
-                self.yc[0][I] = v
+                self.yc[0][I] = self._sweep_from_zero(0, I, b0[I])
         for l in ti.static(range(self.L - 1)):   # down: level l's residual restricted to l + 1, and pre-smoothed
-            Sl, bl, yl, bn, Sn = ti.static(self.S[l], self.bc[l], self.yc[l], self.bc[l + 1], self.S[l + 1])
+            Sl, bl, yl, bn = ti.static(self.S[l], self.bc[l], self.yc[l], self.bc[l + 1])
             yn = ti.static(self.ynext[l])
             for K in range(self.sizes[l + 1]):
                 cK = self._coord(l + 1, K)
                 acc = ti.cast(0.0, self.real)
                 for ch in range(2 ** self.D):
-                    cI = 2 * cK
-                    for a in ti.static(range(self.D)):
-                        cI[a] += (ch >> a) & 1
+                    cI = self._child(cK, ch)
                     if self._inside(l, cI):
                         I = self._flat(l, cI)
                         if Sl[self.center, I] > 0:
@@ -213,18 +223,10 @@ class CellMultigrid:
                                     t -= s * yl[self._flat(l, cI + off)]
                             acc += t
                 bn[K] = acc
-                d = Sn[self.center, K]       # one Jacobi sweep from zero (on the coarsest level, its solve)
-                v = ti.cast(0.0, self.real)
-                if d > 0:
-                    v = self.omega * acc / d
-                yn[K] = v
+                yn[K] = self._sweep_from_zero(l + 1, K, acc)   # on the coarsest level, its solve
         if ti.static(self.L == 1):
             for I in range(self.sizes[0]):     # one level only: a Jacobi sweep from zero is its solve
-                d = self.S[0][self.center, I]
-                v = ti.cast(0.0, self.real)
-                if d > 0:
-                    v = self.omega * b0[I] / d
-                self.ec[0][I] = v
+                self.ec[0][I] = self._sweep_from_zero(0, I, b0[I])
                 b0[I] = 0.0
         for l in ti.static(range(self.L - 2, -1, -1)):   # up: correction, then the post-smoothing sweep
             Sl, bl, yl, el, en = ti.static(self.S[l], self.bc[l], self.yc[l], self.ec[l], self.ec[l + 1])
