@@ -59,3 +59,11 @@ def max_nonneg(target: ti.template(), v):
 def decode_max(target: ti.template()):
     """The f32 value that ``max_nonneg`` kept (meaningless while target is still -1)."""
     return ti.bit_cast(target[None], ti.f32)
+
+
+def decode_max_host(*bits) -> list:
+    """``decode_max`` on the host, for bit patterns already read back: each i32 as the f32 it holds, 0.0 for a
+    target still at its "none yet" -1."""
+    import numpy as np
+    vals = np.array(bits, dtype=np.int32).view(np.float32)
+    return [float(v) if b >= 0 else 0.0 for b, v in zip(bits, vals)]

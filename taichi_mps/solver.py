@@ -29,7 +29,7 @@ from .grid import NeighbourGrid
 from .lattice import lattice_constants
 from .operators import Operators
 from .pressure import PressureSolver, SolveStats
-from .reduce import max_nonneg
+from .reduce import decode_max_host, max_nonneg
 from .state import ParticleState
 
 FORCE_COURANT = 0.1         # choose_dt's force bounds: a dt^2 <= 0.1 l0, whatever the velocity Courant target
@@ -384,7 +384,7 @@ class MPSSolver:
     def max_speed(self) -> float:
         """max |u| over the active fluid now (0 if none; nan for a non-finite velocity): one read of the device."""
         self._max_speed_kernel(self.u_tank)
-        v = float(np.array([self._reduce[None]], dtype=np.int32).view(np.float32)[0])
+        v = decode_max_host(int(self._reduce[None]))[0]
         return v if v < 3.0e38 else math.nan
 
     # -- the step -------------------------------------------------------------------------------------------------------
@@ -501,10 +501,7 @@ class MPSSolver:
         self._pack_status()
         v = self._status.to_numpy()
         out = {k: int(x) for k, x in zip(self.STATUS, v)}
-        bits = np.array([v[5], v[6], v[7]], dtype=np.int32).view(np.float32)
-        out["max_speed"] = float(bits[0]) if v[5] >= 0 else 0.0
-        out["max_acc"] = float(bits[1]) if v[6] >= 0 else 0.0
-        out["max_rel_speed"] = float(bits[2]) if v[7] >= 0 else 0.0
+        out["max_speed"], out["max_acc"], out["max_rel_speed"] = decode_max_host(*(int(b) for b in v[5:8]))
         return out
 
     # -- helpers for probes, tests and output -------------------------------------------------------------------------
