@@ -177,7 +177,7 @@ mg)  # (~9.5 min) issue #16: the multigrid preconditioners on the card.  The CUD
   done
   ;;
 mg2)  # (~8 min) after `mg`: small scenes on the card against the host's cores (issue #16 item 4), then the paper's
-      # 3-D dam break at the 3-D default Courant 0.1 with the multigrid (P1 against the Courant-0.3 run of `mg`)
+      # 3-D dam break at the former 3-D default (Courant 0.1, gamma per step) with the multigrid (P1 against the Courant-0.3 run of `mg`)
   for c in "martin_moyce --dim 2" "dambreak --dim 2 --l0 0.01" "dambreak --dim 2 --l0 0.005"; do
     tag=$(echo $c | tr ' ' '_' | tr -d '-')
     timeout 90 python3 -m taichi_mps bench $c --archs cuda,cpu --cpu-threads $(nproc) --steps 30 --cpu-steps 30 \
@@ -186,7 +186,8 @@ mg2)  # (~8 min) after `mg`: small scenes on the card against the host's cores (
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
   d=/tmp/runs/dambreak3d-sensors-0.01-multigrid-c0.1
   timeout ${MG2_RUN_S:-240} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-multigrid-c0.1.txt"
+    --set output.probe_interval=0.001 --set numerics.courant=0.1 --set numerics.gamma_scaling=step --out $d --quiet \
+    2>&1 | tail -8 | tee "$out/run-sensors-0.01-multigrid-c0.1.txt"
   mkdir -p "$out/dambreak3d-sensors-0.01-multigrid-c0.1"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
     "$out/dambreak3d-sensors-0.01-multigrid-c0.1/" 2>/dev/null
   ;;
