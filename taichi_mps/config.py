@@ -56,9 +56,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "numerics": {
         "l0": ("float", None, _POS),              # initial particle spacing (m)
         "dt": ("float", 0.0, _NONNEG),            # fixed/maximum time step (s); 0 = auto: courant * l0 / u_ref
-        # target Courant number u dt / l0 (with u_ref = sqrt(2 g H)); 0 = auto: 0.3 in 2-D, where with
-        # gamma_scaling = time it keeps the validation metrics of 0.1 at a third of the cost, 0.1 in 3-D, where it
-        # does not (still water's side probe +6.1 % against +2.4 %; docs/study.md)
+        # target Courant number u dt / l0 (with u_ref = sqrt(2 g H)); 0 = auto: 0.3 in 2-D and 3-D, where with
+        # gamma_scaling = time it keeps the validation metrics of 0.1 at a third of the cost (docs/study.md)
         "courant": ("float", 0.0, _NONNEG),
         "adaptive_dt": ("bool", True, None),      # shrink dt so that max|u| dt / l0 <= courant
         "max_courant": ("float", 1.0, _POS),      # hard stop above this Courant number
@@ -68,7 +67,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "gamma": ("float", 0.01, _UNIT),          # mixed source weight, eq. (8)
         # step: gamma per step, as the paper; time: gamma is the value at the Courant-0.1 step and scales with dt,
         # so the PND term relaxes density errors over a fixed physical time whatever the step (docs/study.md)
-        "gamma_scaling": (("auto", "step", "time"), "auto", None),   # auto: time in 2-D, step in 3-D
+        "gamma_scaling": (("auto", "step", "time"), "auto", None),   # auto: time (2-D and 3-D)
         # largest PND deficit (n0 - n*)/n0 that eq. (8)'s PND term acts on: 1 = all (the paper's), 0 = compression
         # only (no suction from short neighbourhoods; raises the dam-break wall pressure, costs volume: method.md)
         "pnd_deficit_cap": ("float", 1.0, _UNIT),
@@ -76,6 +75,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "beta_low": ("float", 0.80, _UNIT),       # n* < beta_low n0 is always surface
         "alpha_surface": ("float", 0.9, _UNIT),   # |F| > alpha |F|0 confirms a candidate, eq. (11)-(12)
         "compressibility": ("float", 1.0e-9, _NONNEG),  # quasi-compressibility (1/Pa) added to the PPE diagonal
+        # wall particles' PPE rows (taichi_mps/walls.py): "ppe" = the fluid's equation (the paper), "neumann" = the
+        # fluid neighbours' pressure carried to the wall hydrostatically (dp/dn = rho (g - a_tank) . n)
+        "wall_rows": (("ppe", "neumann"), "ppe", None),
         "clamp_negative_pressure": ("bool", True, None),  # use max(p, 0) in the gradient (suppresses tensile clumping)
         # a negative PPE pressure: "clamp" keeps it in the solve (and clamps it in the gradient); "release" makes
         # its particle a p = 0 Dirichlet row and solves again, up to release_passes times (water holds no tension)
@@ -233,6 +235,7 @@ class Case:
     beta_low: float
     alpha_surface: float
     compressibility: float
+    wall_rows: str
     clamp_negative_pressure: bool
     negative_pressure: str
     release_passes: int

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .geometry import GHOST
+from .geometry import GHOST, WALL
 from .operators import weight
 from .reduce import PartialSums
 
@@ -67,7 +67,8 @@ class PressureSolver:
                  slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int,
                  moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real",
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
-                 preconditioner: str = "jacobi", preconditioner_options: dict | None = None):
+                 preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
+                 wall_rows: str = "ppe"):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -84,6 +85,8 @@ class PressureSolver:
         self.defer_checks = False
         self._aa = 0.0                   # sum (A_ij p_j)^2 of the last true-residual evaluation
         self.alpha_c = compressibility
+        from .walls import WALL_ROWS
+        self.walls = WALL_ROWS[wall_rows](self)     # numerics.wall_rows
         self.K = int(slots)
         self.K_lattice = int(lattice_neighbours)
         self.tol = tol
@@ -117,6 +120,15 @@ class PressureSolver:
 
     # ---------------------------------------------------------------------------------------------------------
     @ti.func
+    def stored_weight(self, w):
+        """W_ij as the matrix stores it (rounded to f16 for matrix_precision = "f16"); a diagonal that sums these
+        keeps A symmetric and diagonally dominant whatever the storage precision."""
+        wq = w
+        if ti.static(self.vtype == ti.f16):   # f16 overflows at 65504: W = re/r - 1 of two clumped particles
+            wq = ti.cast(ti.cast(ti.min(w, 3.0e4), ti.f16), self.s.real)
+        return wq
+
+    @ti.func
     def _lap_row_term(self, i, j, xij, r):
         """Assembly task: diagonal weight of j (unknown or surface, never ghost); store the off-diagonal if j is an
         unknown, else return W_ij p_j, the known Dirichlet value moved to the right-hand side."""
@@ -126,9 +138,7 @@ class PressureSolver:
             if self.unknown[j]:
                 # the diagonal sums the stored (possibly f16-rounded) weights: A stays symmetric and diagonally
                 # dominant, hence definite, whatever the storage precision
-                wq = w
-                if ti.static(self.vtype == ti.f16):   # f16 overflows at 65504: W = re/r - 1 of two clumped particles
-                    wq = ti.cast(ti.cast(ti.min(w, 3.0e4), ti.f16), self.s.real)
+                wq = self.stored_weight(w)
                 out[0] = wq
                 k = self.cnt[i]
                 if k < self.K:               # a fuller row is reported by max_row > K after the assembly
@@ -168,7 +178,16 @@ class PressureSolver:
             self.cnt[i] = 0
             self.b[i] = 0.0
             self.diag[i] = 1.0
-            if self.unknown[i]:
+            own = 0                          # a wall row that the wall strategy assembles itself
+            if ti.static(self.walls.own_rows):
+                own = self.s.kind[i] == WALL
+            if self.unknown[i] and own:
+                ti.atomic_add(self.n_unknown[None], 1)
+                self.walls.assemble_row(i, dt)
+                n = self.cnt[i]
+                ti.atomic_max(self.max_row[None], n)
+                self.cnt[i] = ti.min(n, self.K)
+            elif self.unknown[i]:
                 ti.atomic_add(self.n_unknown[None], 1)
                 acc = self.grid.for_each_neighbour(i, self.s.x, self._row_div_term,
                                                    ti.Vector([0.0, 0.0, 0.0], dt=self.s.real))

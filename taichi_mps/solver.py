@@ -116,7 +116,8 @@ class MPSSolver:
                                   release_passes=case.release_passes if case.negative_pressure == "release" else 0,
                                   preconditioner=pc,
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
-                                  if pc in ("multigrid", "additive") else None)
+                                  if pc in ("multigrid", "additive") else None,
+                                  wall_rows=case.wall_rows)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it

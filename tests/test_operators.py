@@ -243,18 +243,21 @@ def test_pnd_deficit_cap_floors_only_the_suction(ti64, dim):
     np.testing.assert_allclose((bh[short] - b0[short]) / K, -0.01, rtol=1e-9)
 
 
+@pytest.mark.parametrize("wall_rows", ["ppe", "neumann"])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim):
+def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows):
     """The PPE the solver assembles equals eq. (8) assembled here in numpy from the particle positions and
     velocities alone (brute-force neighbours, the kernel written out, n0 and lambda from an explicit lattice sum):
     matrix, diagonal (with the surface neighbours and the quasi-compressibility), and right-hand side (divergence
     and PND source, the surface particles' Dirichlet values).  On a jittered, moving block, so both source terms act.
     Guards against a wrong sign or factor in the source, a missing surface or wall neighbour in a row, a ghost
-    that enters the matrix, or a radius mix-up (PND radius in the Laplacian)."""
+    that enters the matrix, or a radius mix-up (PND radius in the Laplacian).  With ``wall_rows = "neumann"`` the
+    wall rows are the hydrostatic Neumann condition over the fluid neighbours only (taichi_mps/walls.py): guards
+    against a wall-wall pair left in, a wrong sign of the hydrostatic shift, or an asymmetric fluid-wall weight."""
     raw = {"geometry": {"tank": [0.6, 0.3, 0.5], "fluid": [{"min": [0.1, 0, 0], "max": [0.5, 0.3, 0.3]}]},
            "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "re_pnd": 2.1, "re_lap": 3.1,
                         "gamma": 0.2, "gamma_scaling": "step", "compressibility": 1e-7,
-                        "collision_distance": 0.0}}
+                        "collision_distance": 0.0, "wall_rows": wall_rows}}
     s = MPSSolver(resolve(raw, dim))
     rng = np.random.default_rng(11)
     f = s.particles.kind == FLUID
@@ -309,6 +312,18 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim):
     b = np.zeros(len(idx))
     pos = {g: k for k, g in enumerate(idx)}
     for k, i in enumerate(idx):
+        if wall_rows == "neumann" and kind[i] != FLUID:
+            # sum_j W_ij (p_i - p_j) = sum_j W_ij rho g (z_j - z_i) over the fluid neighbours j (still water's
+            # pressure difference), plus the compressibility on the diagonal
+            for j in np.nonzero((Wl[i] > 0) & nonghost & (kind == FLUID))[0]:
+                A[k, k] += Wl[i, j]
+                if j in pos:
+                    A[k, pos[j]] -= Wl[i, j]
+                else:
+                    b[k] += Wl[i, j] * p_now[j]
+                b[k] += Wl[i, j] * rho * c.gravity * (x[j, -1] - x[i, -1])
+            A[k, k] += rho * c.compressibility / (c_lap * dt * dt)
+            continue
         for j in np.nonzero((Wl[i] > 0) & nonghost)[0]:
             A[k, k] += Wl[i, j]
             if j in pos:
@@ -322,6 +337,8 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim):
     np.testing.assert_array_equal(idx_s, idx)
     np.testing.assert_allclose(A_s, A, rtol=1e-10, atol=1e-10 * np.abs(A).max())
     np.testing.assert_allclose(b_s, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+    np.testing.assert_allclose(A, A.T, atol=1e-12 * np.abs(A).max())        # symmetric with either wall rows
+    assert np.linalg.eigvalsh(A).min() > 0
 
 
 def _dense_system(s):

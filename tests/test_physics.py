@@ -63,6 +63,20 @@ def test_hydrostatic_2d_bottom_pressure_and_volume(ti32):
     assert abs(n_end / n_start - 1) <= 0.01, (n_start, n_end)
 
 
+@pytest.mark.slow
+def test_hydrostatic_2d_neumann_wall_rows(ti32):
+    """numerics.wall_rows = "neumann" (taichi_mps/walls.py): still water keeps every wall probe within 4 % of rho g
+    depth (measured +3.0 / +1.4 / +1.5 %; the paper's wall rows +0.4 / +2.0 / +1.1 %) and its volume.  Catches a
+    hydrostatic shift of the wrong sign on the wall rows (the floor probe then reads 6 % low: measured) or a wall row
+    cut off from the fluid (the wall pressure falls to the compressibility's level, tens of percent)."""
+    case = load_case("hydrostatic", dim=2, overrides=["numerics.wall_rows=neumann"])
+    s, pairs, bottom, n_start, n_end, H = settle(case, t_end=1.0, t_avg=0.67)
+    assert s.excluded == 0
+    for k, pr in enumerate(case.probes):
+        assert abs(bottom[:, k].mean() / pr.expected - 1) < 0.04, (pr.name, bottom[:, k].mean(), pr.expected)
+    assert abs(n_end / n_start - 1) <= 0.01, (n_start, n_end)
+
+
 def pressure_rms(pairs, H):
     d = np.concatenate([a for a, _ in pairs])
     p = np.concatenate([b for _, b in pairs])
