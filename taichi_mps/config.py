@@ -11,6 +11,7 @@ impossible radius raises :class:`CaseError` with a one-line message naming the k
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field, asdict
@@ -140,7 +141,15 @@ MOTION_SCHEMA = {
                  "omega": ("float", None, _POS), "phase": ("float", 0.0, None), "start": ("float", 0.0, _NONNEG)},
     "ramp": {"type": ("str", None, None), "axis": (("x", "y", "z"), "x", None),
              "acceleration": ("float", None, None), "ramp": ("float", 1.0, _POS), "start": ("float", 0.0, _NONNEG)},
-    "table": {"type": ("str", None, None), "times": ("list", None, None), "displacement": ("list", None, None)},
+    # displacement rows and/or orientation rows (rotation: degrees about axis through center), one per time
+    "table": {"type": ("str", None, None), "times": ("list", None, None), "displacement": ("list", [], None),
+              "rotation": ("list", [], None), "axis": (("x", "y", "z"), "y", None),
+              "center": ("vec3", [0.0, 0.0, 0.0], None)},
+    # theta(t) = rate (t - start) + amplitude [sin(omega (t - start) + phase) - sin(phase)] about axis through
+    # center (degrees, degrees per second; right-hand rule; 2-D: axis y only)
+    "rotation": {"type": ("str", None, None), "axis": (("x", "y", "z"), "y", None), "center": ("vec3", None, None),
+                 "amplitude": ("float", 0.0, None), "omega": ("float", 0.0, _NONNEG), "phase": ("float", 0.0, None),
+                 "start": ("float", 0.0, _NONNEG), "rate": ("float", 0.0, None)},
 }
 
 PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
@@ -188,6 +197,13 @@ SECTIONS = set(SCHEMA) | {"probes", "motion", "dim2", "dim3"}
 class Box:
     lo: tuple[float, ...]
     hi: tuple[float, ...]
+    # a fluid block's initial velocity: velocity + angular_velocity x (x - center), 3-D vectors (m/s, rad/s, m)
+    velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
+    angular_velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
+    center: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def moving(self) -> bool:
+        return any(self.velocity) or any(self.angular_velocity)
 
 
 @dataclass(frozen=True)
@@ -284,9 +300,18 @@ class Case:
 
     @property
     def u_ref(self) -> float:
-        """Velocity scale sqrt(2 g H) of the tallest fluid block (free fall from its top)."""
+        """Velocity scale: sqrt(2 g H) of the tallest fluid block (free fall from its top), or the largest initial
+        speed a fluid block is given, if that is more."""
         h = max(b.hi[-1] - b.lo[-1] for b in self.fluid) if self.fluid else 0.0
-        return math.sqrt(2.0 * max(self.gravity, 1e-12) * max(h, self.l0))
+        u = math.sqrt(2.0 * max(self.gravity, 1e-12) * max(h, self.l0))
+        for b in self.fluid:
+            if b.moving():
+                lo, hi = _embed3(b.lo, self.dim), _embed3(b.hi, self.dim)
+                c = b.center
+                reach = math.sqrt(sum(max(abs(lo[a] - c[a]), abs(hi[a] - c[a])) ** 2 for a in range(3)))
+                u = max(u, math.sqrt(sum(v * v for v in b.velocity))
+                        + math.sqrt(sum(w * w for w in b.angular_velocity)) * reach)
+        return u
 
     @property
     def dt_max(self) -> float:
@@ -388,13 +413,32 @@ def _check_table(where: str, table: Any, schema: dict) -> dict:
     return out
 
 
-def _box(where: str, table: Any, dim: int) -> Box:
-    t = _check_table(where, table, {"min": ("vec3", None, None), "max": ("vec3", None, None)})
+FLUID_MOTION_KEYS = {"velocity": ("vec3", [0.0, 0.0, 0.0], None), "angular_velocity": ("vec3", [0.0, 0.0, 0.0], None),
+                     "center": ("vec3", [0.0, 0.0, 0.0], None)}
+
+
+def _box(where: str, table: Any, dim: int, fluid: bool = False) -> Box:
+    """A [[geometry.fluid]] (``fluid``: with its optional initial velocity) or [[geometry.obstacles]] box."""
+    schema = {"min": ("vec3", None, None), "max": ("vec3", None, None)}
+    if fluid:
+        schema |= FLUID_MOTION_KEYS
+    t = _check_table(where, table, schema)
     lo, hi = _project(t["min"], dim), _project(t["max"], dim)
     for a in range(dim):
         if not hi[a] > lo[a]:
             raise CaseError(f"{where}: max must exceed min on every axis (axis {a}: {lo[a]} .. {hi[a]})")
-    return Box(lo, hi)
+    if not fluid:
+        return Box(lo, hi)
+    v, w = tuple(float(c) for c in t["velocity"]), tuple(float(c) for c in t["angular_velocity"])
+    if dim == 2 and (v[1] != 0 or w[0] != 0 or w[2] != 0):
+        raise CaseError(f"{where}: a 2-D block (the x-z plane) moves in x and z and turns about y only; "
+                        f"velocity [{v[0]}, 0, {v[2]}], angular_velocity [0, {w[1]}, 0]")
+    return Box(lo, hi, v, w, tuple(float(c) for c in t["center"]))
+
+
+def _embed3(v: tuple[float, ...], dim: int) -> tuple[float, ...]:
+    """(x, z) of a 2-D case -> (x, 0, z); 3-D unchanged."""
+    return tuple(v) if dim == 3 else (v[0], 0.0, v[1])
 
 
 def _project(v: tuple[float, ...], dim: int) -> tuple[float, ...]:
@@ -439,7 +483,7 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         if size < 2 * l0:
             raise CaseError(f"geometry.tank: size {size} m on axis {a} is below 2 l0 = {2 * l0} m; refine numerics.l0")
     tol = 1e-9 * max(tank)
-    fluid = tuple(_box(f"geometry.fluid[{i}]", b, dim) for i, b in enumerate(g["fluid"]))
+    fluid = tuple(_box(f"geometry.fluid[{i}]", b, dim, fluid=True) for i, b in enumerate(g["fluid"]))
     if not fluid:
         raise CaseError("geometry.fluid: the scene has no fluid block; add a [[geometry.fluid]] table with min and max")
     for i, b in enumerate(fluid):
@@ -545,6 +589,12 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         probes.append(Probe(**kw))
 
     motion = _motion(merged.get("motion"), dim)
+    if motion is not None and motion.rotates:
+        for pr in probes:
+            if pr.kind in ("wave_gauge", "front") or (pr.kind == "pressure" and pr.diameter > 0):
+                what = "a sensor face (diameter)" if pr.kind == "pressure" else f"a {pr.kind} probe"
+                raise CaseError(f"probes.{pr.name}: {what} is not supported in a rotating tank yet; use point "
+                                f"pressure probes (they turn with the tank)")
 
     # Snap the tank to a whole number of spacings so that fluid, wall and ghost particles form one lattice (no hole
     # or seam in a wall); fluid blocks and wall probes follow the moved faces.  Exact when l0 divides the tank.
@@ -553,8 +603,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     def snap(v, a):      # box faces to the lattice too, so that fluid, walls and obstacles form one lattice
         return min(max(round(v / l0) * l0, 0.0), snapped[a])
 
-    fluid = tuple(Box(tuple(snap(b.lo[a], a) for a in range(dim)), tuple(snap(b.hi[a], a) for a in range(dim)))
-                  for b in fluid)
+    fluid = tuple(dataclasses.replace(b, lo=tuple(snap(b.lo[a], a) for a in range(dim)),
+                                      hi=tuple(snap(b.hi[a], a) for a in range(dim))) for b in fluid)
     snapped_obstacles = []
     for i, ob in enumerate(obstacles):
         box = Box(tuple(snap(ob.lo[a], a) for a in range(dim)), tuple(snap(ob.hi[a], a) for a in range(dim)))
@@ -592,13 +642,24 @@ def _motion(raw, dim):
     """[motion] table -> taichi_mps.motion.Motion (None when absent)."""
     if raw is None:
         return None
-    from .motion import Ramp, Sinusoid, Table
+    from .motion import Ramp, Rotation, Sinusoid, Table
     if not isinstance(raw, dict):
         raise CaseError("motion: expected a table")
     kind = raw.get("type")
     if kind not in MOTION_SCHEMA:
         raise CaseError(f"motion.type: {kind!r} is not one of {', '.join(map(repr, MOTION_SCHEMA))}")
     t = _check_table("motion", raw, MOTION_SCHEMA[kind])
+    if kind == "rotation":
+        axis = {"x": 0, "y": 1, "z": 2}[t["axis"]]
+        if dim == 2 and axis != 1:
+            raise CaseError(f"motion.axis: a 2-D tank (the x-z plane) turns about y, not {t['axis']}")
+        if t["amplitude"] != 0 and t["omega"] <= 0:
+            raise CaseError("motion.omega: a rotation with an amplitude needs omega > 0 (rad/s)")
+        if t["amplitude"] == 0 and t["rate"] == 0:
+            raise CaseError("motion: a rotation needs an amplitude (with omega) or a rate, in degrees (per second)")
+        return Rotation(dim, axis=axis, center=tuple(float(v) for v in t["center"]),
+                        amplitude=math.radians(t["amplitude"]), omega=t["omega"], phase=t["phase"],
+                        start=t["start"], rate=math.radians(t["rate"]))
     if kind in ("sinusoid", "ramp"):
         axis = {"x": 0, "y": 1, "z": 2}[t["axis"]]
         if dim == 2:
@@ -610,13 +671,21 @@ def _motion(raw, dim):
         return Sinusoid(dim, axis=axis, amplitude=t["amplitude"], omega=t["omega"], phase=t["phase"],
                         start=t["start"])
     times = [_check_value(f"motion.times[{k}]", v, "float", None) for k, v in enumerate(t["times"])]
+    if not t["displacement"] and not t["rotation"]:
+        raise CaseError("motion: a table needs displacement rows, rotation rows (degrees) or both, one per time")
     rows = [_project(_check_value(f"motion.displacement[{k}]", v, "vec3", None), dim)
-            for k, v in enumerate(t["displacement"])]
-    if len(times) < 2 or len(times) != len(rows):
-        raise CaseError("motion: times and displacement need the same length, at least 2")
+            for k, v in enumerate(t["displacement"])] or [(0.0,) * dim] * len(times)
+    angles = [math.radians(_check_value(f"motion.rotation[{k}]", v, "float", None))
+              for k, v in enumerate(t["rotation"])]
+    if len(times) < 2 or len(times) != len(rows) or (angles and len(angles) != len(times)):
+        raise CaseError("motion: times and displacement (and rotation) need the same length, at least 2")
     if any(b <= a for a, b in zip(times, times[1:])):
         raise CaseError("motion.times: must increase strictly")
-    return Table(dim, times=tuple(times), table=tuple(rows))
+    axis = {"x": 0, "y": 1, "z": 2}[t["axis"]]
+    if angles and dim == 2 and axis != 1:
+        raise CaseError(f"motion.axis: a 2-D tank (the x-z plane) turns about y, not {t['axis']}")
+    return Table(dim, times=tuple(times), table=tuple(rows), angles=tuple(angles), axis=axis,
+                 center=tuple(float(v) for v in t["center"]))
 
 
 # ----------------------------------------------------------------------------------------------------------------

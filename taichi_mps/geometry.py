@@ -30,6 +30,7 @@ class ParticleSet:
     kind: np.ndarray       # (N,) FLUID / WALL / GHOST
     domain_lo: np.ndarray  # (dim,) lower corner of the simulation domain
     domain_hi: np.ndarray  # (dim,) upper corner
+    v: np.ndarray | None = None   # (N, dim) initial velocities, when a fluid block has one (else at rest)
 
     def count(self, kind: int) -> int:
         return int(np.count_nonzero(self.kind == kind))
@@ -46,6 +47,23 @@ def fluid_particles(case: Case) -> np.ndarray:
         axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
         blocks.append(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim))
     return np.concatenate(blocks) if blocks else np.zeros((0, case.dim))
+
+
+def fluid_velocities(case: Case) -> np.ndarray:
+    """The fluid blocks' initial velocities, in the order of ``fluid_particles``: velocity + angular_velocity x
+    (x - center) of each block (0 unless the case gives one)."""
+    out = []
+    for b in case.fluid:
+        axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
+        x = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim)
+        if case.dim == 2:
+            x3 = np.stack([x[:, 0], np.zeros(len(x)), x[:, 1]], axis=1)
+        else:
+            x3 = x
+        v3 = np.asarray(b.velocity, float) + np.cross(np.asarray(b.angular_velocity, float),
+                                                      x3 - np.asarray(b.center, float))
+        out.append(v3 if case.dim == 3 else v3[:, [0, 2]])
+    return np.concatenate(out) if out else np.zeros((0, case.dim))
 
 
 def tank_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
@@ -106,12 +124,14 @@ def build_particles(case: Case) -> ParticleSet:
     if not case.lid:
         hi[-1] = case.tank[-1] + max(case.headroom, pad)
     if case.motion is not None:  # the domain covers the tank wherever its prescribed motion takes it
-        e = case.motion.extent(case.t_end)
-        lo, hi = lo - e, hi + e
+        lo, hi = case.motion.bounds(lo, hi, case.t_end)
     # within each kind, the particles go in the order of the neighbour grid's cells (cell size = the larger
     # effective radius, row-major as in grid.cell_id), so that one cell's particles lie together in memory
     h = max(case.re_pnd, case.re_lap) * case.l0
     c = np.floor((x - lo) / h).astype(np.int64)
     order = np.lexsort([c[:, a] for a in reversed(range(case.dim))] + [kind])
     x, kind = x[order], kind[order]
-    return ParticleSet(x=x, kind=kind, domain_lo=lo, domain_hi=hi)
+    v = None
+    if any(b.moving() for b in case.fluid):
+        v = np.concatenate([fluid_velocities(case), np.zeros((len(x) - len(xf), case.dim))])[order]
+    return ParticleSet(x=x, kind=kind, domain_lo=lo, domain_hi=hi, v=v)

@@ -13,10 +13,20 @@ displacement up to a time (to size the domain).
 * ``table``: displacement given at ``times`` (rows ``[dx, dy, dz]``), through a cubic spline that passes through
   every row and starts and ends at rest (slope 0 at the first and last rows); its velocity and acceleration are the
   spline's derivatives, continuous between the rows (no spike at a row, no zero between rows).  Outside the table
-  the tank rests at the first or last row.
+  the tank rests at the first or last row.  Optionally an orientation per row too: ``rotation`` (degrees about
+  ``axis`` through ``center``, which moves with the displacement), through the same kind of spline.
 
-Rotations (roll/pitch about a point) are not implemented yet.  The solver moves the wall and ghost particles to
-x0 + d(t) with velocity d'(t); only a case with a ``[motion]`` table allocates or runs any of this.
+* ``rotation``: the tank turns about ``axis`` through ``center`` by the angle
+  theta(t) = rate (t - start) + A [sin(omega (t - start) + phase) - sin(phase)] (theta = 0 before ``start``; A and
+  rate given in degrees and degrees per second, positive by the right-hand rule about +axis: about +y, from +z
+  towards +x).  Roll and pitch are the sinusoid; a steady spin is ``rate`` alone.  In 2-D (the x-z plane) the axis
+  is y.
+
+Every motion gives its ``pose(t)``: the rigid map x = c + d + R (X - c) of the tank's reference positions X, with
+the velocity u + Omega x r and acceleration a + Omega' x r + Omega x (Omega x r) of a point at r = x - c - d (3-D
+vectors; a 2-D case's (x, z) is (x, 0, z)).  The solver moves the wall and ghost particles with it, the PPE's
+ghost and wall rows take the wall's acceleration at each point (taichi_mps/tank.py), and probes ride with the
+tank.  Only a case with a ``[motion]`` table allocates or runs any of this.
 """
 import math
 from dataclasses import dataclass, field
@@ -24,8 +34,34 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+@dataclass(frozen=True)
+class Pose:
+    """The tank's rigid motion at one time (3-D vectors): x = center + d + R (X - center) for a reference point X;
+    velocity u + omega x r, acceleration a + alpha x r + omega x (omega x r), r = x - center - d."""
+    R: np.ndarray
+    center: np.ndarray
+    d: np.ndarray
+    u: np.ndarray
+    a: np.ndarray
+    omega: np.ndarray
+    alpha: np.ndarray
+
+
+def embed(v, dim: int) -> np.ndarray:
+    """A dim-D vector (2-D: x, z) as a 3-D one (x, 0, z)."""
+    v = np.asarray(v, float)
+    return v.copy() if dim == 3 else np.array([v[0], 0.0, v[1]])
+
+
+def project(v3, dim: int) -> np.ndarray:
+    """The inverse of ``embed`` (drops y in 2-D)."""
+    v3 = np.asarray(v3, float)
+    return v3.copy() if dim == 3 else v3[[0, 2]]
+
+
 class _Kinematics:
-    """displacement, velocity and acceleration at t from the motion's ``_at(t, derivative)``."""
+    """displacement, velocity and acceleration at t from the motion's ``_at(t, derivative)``; a translation's pose."""
+    rotates = False
 
     def displacement(self, t):
         return self._at(t, 0)
@@ -35,6 +71,25 @@ class _Kinematics:
 
     def acceleration(self, t):
         return self._at(t, 2)
+
+    def pose(self, t) -> Pose:
+        z = np.zeros(3)
+        return Pose(np.eye(3), z, embed(self._at(t, 0), self.dim), embed(self._at(t, 1), self.dim),
+                    embed(self._at(t, 2), self.dim), z, z)
+
+    def transform(self, points, t) -> np.ndarray:
+        """Reference points (n, dim) or (dim,) where the tank has carried them at t."""
+        ps = self.pose(t)
+        X = np.atleast_2d(np.asarray(points, float))
+        X3 = np.array([embed(x, self.dim) for x in X])
+        x3 = ps.center + ps.d + (X3 - ps.center) @ ps.R.T
+        out = np.array([project(x, self.dim) for x in x3])
+        return out[0] if np.ndim(points) == 1 else out
+
+    def bounds(self, lo, hi, t_end=None):
+        """The box that holds the reference box lo..hi wherever the motion takes it up to t_end."""
+        e = self.extent(t_end)
+        return np.asarray(lo, float) - e, np.asarray(hi, float) + e
 
 
 @dataclass(frozen=True)
@@ -116,29 +171,61 @@ class Table(_Kinematics):
     times: tuple = ()
     table: tuple = ()          # rows of displacement, each of length dim
     kind: str = "table"
+    angles: tuple = ()         # optional orientation: the angle (rad) about ``axis`` through ``center`` at each row
+    axis: int = 1
+    center: tuple = (0.0, 0.0, 0.0)
     _m: np.ndarray = field(default=None, compare=False, repr=False)
+    _ma: np.ndarray = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "_m", _clamped_spline_m(np.asarray(self.times, float),
                                                          np.asarray(self.table, float)))
+        if self.angles:
+            object.__setattr__(self, "_ma", _clamped_spline_m(np.asarray(self.times, float),
+                                                              np.asarray(self.angles, float)))
+
+    @property
+    def rotates(self) -> bool:
+        return bool(self.angles)
+
+    def angle(self, t, deriv=0) -> float:
+        """The orientation's angle (rad) at t and its derivatives, through the same clamped spline as the rows."""
+        return float(self._spline(t, deriv, np.asarray(self.angles, float), self._ma)) if self.angles else 0.0
+
+    def pose(self, t) -> Pose:
+        ps = super().pose(t)
+        if not self.angles:
+            return ps
+        k = np.zeros(3)
+        k[self.axis] = 1.0
+        return Pose(rotation_matrix(k, self.angle(t)), np.asarray(self.center, float), ps.d, ps.u, ps.a,
+                    self.angle(t, 1) * k, self.angle(t, 2) * k)
+
+    def bounds(self, lo, hi, t_end=None):
+        if not self.angles:
+            return super().bounds(lo, hi, t_end)
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        corners = np.array(np.meshgrid(*[[lo[a], hi[a]] for a in range(self.dim)], indexing="ij")).reshape(self.dim, -1).T
+        ts = np.linspace(self.times[0], self.times[-1], 100 * len(self.times))
+        pts = np.concatenate([self.transform(corners, t) for t in ts])
+        pad = 0.02 * (hi - lo)           # the spline between the samples
+        return np.minimum(lo, pts.min(axis=0) - pad), np.maximum(hi, pts.max(axis=0) + pad)
 
     def _at(self, t, deriv):
+        return np.asarray(self._spline(t, deriv, np.asarray(self.table, float), self._m), float)
+
+    def _spline(self, t, deriv, y, m):
         ts = np.asarray(self.times, float)
-        y = np.asarray(self.table, float)
-        m = self._m
         if t <= ts[0] or t >= ts[-1]:     # at rest at the first / last row outside the table
-            return np.asarray(y[0] if t <= ts[0] else y[-1], float).copy() if deriv == 0 else np.zeros(self.dim)
+            return np.asarray(y[0] if t <= ts[0] else y[-1], float).copy() if deriv == 0 else np.zeros_like(y[0])
         k = int(np.searchsorted(ts, t) - 1)
-        tt = t
         h = ts[k + 1] - ts[k]
-        a, b = (ts[k + 1] - tt) / h, (tt - ts[k]) / h
+        a, b = (ts[k + 1] - t) / h, (t - ts[k]) / h
         if deriv == 0:
-            val = a * y[k] + b * y[k + 1] + ((a ** 3 - a) * m[k] + (b ** 3 - b) * m[k + 1]) * h * h / 6
-        elif deriv == 1:
-            val = (y[k + 1] - y[k]) / h + (-(3 * a * a - 1) * m[k] + (3 * b * b - 1) * m[k + 1]) * h / 6
-        else:
-            val = a * m[k] + b * m[k + 1]
-        return np.asarray(val, float)
+            return a * y[k] + b * y[k + 1] + ((a ** 3 - a) * m[k] + (b ** 3 - b) * m[k + 1]) * h * h / 6
+        if deriv == 1:
+            return (y[k + 1] - y[k]) / h + (-(3 * a * a - 1) * m[k] + (3 * b * b - 1) * m[k + 1]) * h / 6
+        return a * m[k] + b * m[k + 1]
 
     def extent(self, t_end=None):
         """Largest |displacement| per axis (the spline sampled finely between the rows)."""
@@ -146,4 +233,72 @@ class Table(_Kinematics):
         return np.max(np.abs([self._at(t, 0) for t in ts]), axis=0)
 
 
-MOTIONS = {"sinusoid": Sinusoid, "ramp": Ramp, "table": Table}
+def rotation_matrix(axis3, theta: float) -> np.ndarray:
+    """Rodrigues: the rotation by theta (rad) about the unit vector axis3."""
+    k = np.asarray(axis3, float)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
+
+
+@dataclass(frozen=True)
+class Rotation(_Kinematics):
+    dim: int
+    axis: int = 1                   # 0, 1, 2: x, y, z (3-D numbering; y in 2-D)
+    center: tuple = (0.0, 0.0, 0.0)  # 3-D
+    amplitude: float = 0.0          # rad
+    omega: float = 0.0              # rad/s
+    phase: float = 0.0
+    start: float = 0.0
+    rate: float = 0.0               # rad/s
+    kind: str = "rotation"
+    rotates = True
+
+    def angle(self, t, deriv=0) -> float:
+        """theta(t) and its time derivatives (deriv 1, 2)."""
+        tau = t - self.start
+        if tau < 0:
+            return 0.0
+        A, w, ph = self.amplitude, self.omega, self.phase
+        th = w * tau + ph
+        return [self.rate * tau + A * (math.sin(th) - math.sin(ph)), self.rate + A * w * math.cos(th),
+                -A * w * w * math.sin(th)][deriv]
+
+    def _at(self, t, deriv):            # no translation
+        return np.zeros(self.dim)
+
+    def pose(self, t) -> Pose:
+        k = np.zeros(3)
+        k[self.axis] = 1.0
+        z = np.zeros(3)
+        return Pose(rotation_matrix(k, self.angle(t)), np.asarray(self.center, float), z, z, z,
+                    self.angle(t, 1) * k, self.angle(t, 2) * k)
+
+    def max_angle(self, t_end=None) -> float:
+        """Largest |theta| up to t_end (sampled finely)."""
+        t1 = t_end if t_end is not None else self.start + (2 * math.pi / self.omega if self.omega > 0 else 1.0)
+        ts = np.linspace(self.start, max(t1, self.start), 2000)
+        return float(max(abs(self.angle(t)) for t in ts)) if t1 > self.start else 0.0
+
+    def extent(self, t_end=None):
+        return np.zeros(self.dim)
+
+    def bounds(self, lo, hi, t_end=None):
+        """The reference box's corners turned through every angle up to t_end (the whole circle about the centre
+        once |theta| may pass 90 degrees)."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        th = self.max_angle(t_end)
+        corners = np.array(np.meshgrid(*[[lo[a], hi[a]] for a in range(self.dim)], indexing="ij")).reshape(self.dim, -1).T
+        angles = np.linspace(-th, th, 181) if th < math.pi / 2 else np.linspace(-math.pi, math.pi, 361)
+        k = np.zeros(3)
+        k[self.axis] = 1.0
+        c = np.asarray(self.center, float)
+        pts = []
+        for a in angles:
+            R = rotation_matrix(k, a)
+            for x in corners:
+                pts.append(project(c + R @ (embed(x, self.dim) - c), self.dim))
+        pts = np.array(pts)
+        return np.minimum(lo, pts.min(axis=0)), np.maximum(hi, pts.max(axis=0))
+
+
+MOTIONS = {"sinusoid": Sinusoid, "ramp": Ramp, "table": Table, "rotation": Rotation}

@@ -65,7 +65,7 @@ def ppe_rows(kind) -> int:
 class PressureSolver:
     def __init__(self, state, grid, ops, density: float, gravity: float, gamma: float, compressibility: float,
                  slots: int, lattice_neighbours: int, tol: float, max_iter: int, check_every: int,
-                 moving_tank: bool = False, serial: bool = False, matrix_precision: str = "real",
+                 frame=None, serial: bool = False, matrix_precision: str = "real",
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
                  wall_rows: str = "ppe"):
@@ -104,8 +104,8 @@ class PressureSolver:
         self.val = ti.field(self.vtype, shape=(self.K, R))
         self.max_row = ti.field(ti.i32, shape=())        # fullest row of the last assembly (needed slots)
         self.n_unknown = ti.field(ti.i32, shape=())
-        self.moving_tank = bool(moving_tank)
-        self.tank_acc = ti.Vector.field(state.dim, real, shape=()) if moving_tank else None  # its acceleration
+        self.frame = frame                # the moving tank's frame (taichi_mps/tank.py), or None
+        self.moving_tank = frame is not None
         for name in ("rz", "rz_new", "pq", "rr", "bb", "alpha", "beta", "rr_true", "aa_p"):
             setattr(self, name, ti.field(ti.f64, shape=()))
         # GPU dot products: up to three sums per kernel through per-warp partial sums (reduce.py)
@@ -464,8 +464,8 @@ class PressureSolver:
             if self.unknown[j]:
                 # p_i = p_j + rho (g - a_tank) . (x_i - x_j), with x_ij = x_j - x_i and g = (0, .., -g)
                 pj = self.s.p[j] + self.rho * self.g * xij[self.s.dim - 1]
-                if ti.static(self.moving_tank):
-                    pj += self.rho * self.tank_acc[None].dot(xij)
+                if ti.static(self.moving_tank):   # the wall's acceleration midway between the two
+                    pj += self.rho * self.frame.acceleration_at(self.s.x[i] + 0.5 * xij).dot(xij)
             out = ti.Vector([w * pj, w], dt=self.s.real)
         return out
 
@@ -482,9 +482,7 @@ class PressureSolver:
                     pg = ti.max(acc[0] / acc[1], 0.0)
                 self.s.p[i] = pg
 
-    def solve(self, dt: float, tank_acc=None) -> SolveStats:
-        if tank_acc is not None:
-            self.tank_acc[None] = list(tank_acc)
+    def solve(self, dt: float) -> SolveStats:
         self.assemble(dt)
         if not self.defer_checks:
             fullest = int(self.max_row[None])

@@ -220,7 +220,7 @@ class ProbeSet:
         d = m.displacement(self.solver.t) if m is not None else np.zeros(self.dim)
         for p in self.probes:
             if p.kind == "pressure":
-                pos = np.asarray(p.position) + d
+                pos = m.transform(p.position, self.solver.t) if m is not None else np.asarray(p.position)
                 out.append(self._pressure(*self._pad(pos), max(p.normal, 0), 0.5 * p.diameter,
                                                p.radius * self.l0))
             elif p.kind == "wave_gauge" and p.method == "fraction":

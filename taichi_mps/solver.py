@@ -106,10 +106,16 @@ class MPSSolver:
         serial_cg = (not arch_is_gpu) and self.N <= case.cg_serial_below
         # auto: the additive form on the serial small-scene path, the V-cycle elsewhere (docs/study.md)
         pc = case.preconditioner if case.preconditioner != "auto" else ("additive" if serial_cg else "multigrid")
+        self.motion = case.motion
+        self.frame = None                 # the moving tank's frame (taichi_mps/tank.py): only with [motion]
+        self.motion_on = self.motion is not None
+        if self.motion is not None:
+            from .tank import TankFrame
+            self.frame = TankFrame(self.dim, self.real, self.motion.rotates)
         self.ppe = PressureSolver(self.state, self.grid, self.ops, case.density, case.gravity, case.gamma,
                                   case.compressibility, slots, self.lat_lap.neighbours, case.cg_tol,
                                   case.cg_max_iter, check,
-                                  moving_tank=case.motion is not None,
+                                  frame=self.frame,
                                   serial=serial_cg,
                                   matrix_precision=case.matrix_precision, deficit_cap=case.pnd_deficit_cap,
                                   block_partials=arch_is_gpu,
@@ -127,7 +133,6 @@ class MPSSolver:
                                                      case.beta_surface)
         self.last_vmax = 0.0
         self.last_rel_speed = 0.0        # max |u - u_tank| of the last step (the shifting's distance scale)
-        self.u_tank = [0.0, 0.0, 0.0]    # the tank's velocity this step
         self.last_amax = 0.0             # max |a_p + g| of the last step (choose_dt's force bound)
         if case.gamma_scaling == "time":     # gamma is the paper's at Courant 0.1; other steps keep gamma / dt
             self.ppe.gamma_dt_ref = GAMMA_REF_COURANT * case.l0 / case.u_ref
@@ -150,22 +155,22 @@ class MPSSolver:
         self._reduce_rel = ti.field(ti.i32, shape=())   # max |u - u_tank| as f32 bits (the shifting's scale)
         self._status = ti.field(ti.i32, shape=len(self.STATUS))
         self._sort_buf = ti.field(self.real, shape=max(self.n_fluid, 1))   # sort_fluid's gather buffer
-        self.motion = case.motion
         self.x0 = None
         if self.motion is not None:  # reference positions of the solid particles (only a moving tank has them)
             self.x0 = ti.Vector.field(self.dim, self.real, shape=self.N)
             self.x0.copy_from(self.state.x)
-        self.tank_acc = [0.0] * self.dim
 
     # -- 0. prescribed tank motion ------------------------------------------------------------------------------------
     @ti.kernel
-    def move_tank(self, d: ti.types.vector(3, float), u: ti.types.vector(3, float)):
-        """Wall and ghost particles at x0 + d with velocity u (rigid translation of the tank)."""
+    def move_tank(self, R: ti.types.matrix(3, 3, float), c: ti.types.vector(3, float),
+                  d: ti.types.vector(3, float)):
+        """Wall and ghost particles at c + d + R (x0 - c), with the tank's velocity there (rigid motion)."""
         for i in self.state.x:
             if self.state.kind[i] != FLUID:
-                for a in ti.static(range(self.dim)):
-                    self.state.x[i][a] = self.x0[i][a] + d[a]
-                    self.state.v[i][a] = u[a]
+                X = self.frame.embed(self.x0[i])
+                x = self.frame.project(c + d + R @ (X - c))
+                self.state.x[i] = x
+                self.state.v[i] = self.frame.velocity_at(x)
 
     # -- 1b. renumbering the fluid in cell order ---------------------------------------------------------------------
     def sort_fluid(self, force: bool = False) -> bool:
@@ -365,7 +370,7 @@ class MPSSolver:
         max_nonneg(target, v32)
 
     @ti.kernel
-    def _max_speed_kernel(self, u_tank: ti.types.vector(3, float)):
+    def _max_speed_kernel(self):
         """max |u| into ``_reduce``, max |u - u_tank| into ``_reduce_rel`` and max |a_p + g| (the pressure
         acceleration of step 7 and gravity) into ``_reduce_acc``, over the active fluid (0 if none), as f32 bits read
         with the step's packed status."""
@@ -375,16 +380,16 @@ class MPSSolver:
         for i in self.state.v:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 s = self.state.v[i].norm()
-                du = ti.Vector.zero(self.real, self.dim)
-                for a in ti.static(range(self.dim)):
-                    du[a] = self.state.v[i][a] - u_tank[a]
+                du = self.state.v[i]
+                if ti.static(self.motion_on):     # relative to the tank where the fluid is
+                    du -= self.frame.velocity_at(self.state.x[i])
                 self._keep_max(self._reduce_rel, du.norm())
                 self._keep_max(self._reduce, s)
                 self._keep_max(self._reduce_acc, (self.state.acc[i] + self.g_vec).norm())
 
     def max_speed(self) -> float:
         """max |u| over the active fluid now (0 if none; nan for a non-finite velocity): one read of the device."""
-        self._max_speed_kernel(self.u_tank)
+        self._max_speed_kernel()
         v = decode_max_host(int(self._reduce[None]))[0]
         return v if v < 3.0e38 else math.nan
 
@@ -412,11 +417,9 @@ class MPSSolver:
         tm.start()
         if self.motion is not None:
             t1 = self.t + dt  # walls take their end-of-step position and velocity for the whole step
-            d = list(self.motion.displacement(t1)) + [0.0] * (3 - self.dim)
-            u = list(self.motion.velocity(t1)) + [0.0] * (3 - self.dim)
-            self.move_tank(d, u)
-            self.u_tank = u
-            self.tank_acc = list(self.motion.acceleration(t1))
+            pose = self.motion.pose(t1)
+            self.frame.set(pose)
+            self.move_tank(ti.Matrix(pose.R.tolist()), pose.center.tolist(), pose.d.tolist())
         self.grid.reset_step()
         self.grid.build(self.state.x, self.state.active, phase=0)                         # 1
         if c.sort_every and self.step_count % c.sort_every == 0 and self.sort_fluid():
@@ -432,12 +435,12 @@ class MPSSolver:
         tm.lap("pnd")
         self.detect_surface(c.beta_low, c.beta_surface, c.alpha_surface * self.f0)        # 5
         tm.lap("surface_detection")
-        stats = self.ppe.solve(dt, self.tank_acc if self.motion is not None else None)   # 6
+        stats = self.ppe.solve(dt)                                                        # 6
         tm.lap("ppe_solve")
         self.pressure_gradient()                                                          # 7
         tm.lap("pressure_gradient")
         self.update(dt)                                                                   # 8
-        self._max_speed_kernel(self.u_tank)
+        self._max_speed_kernel()
         st = self._read_status()             # the one read of the step, besides the CG's residual checks
         tm.lap("update")
         if st["nonfinite_phase"] >= 0:

@@ -55,6 +55,8 @@ class ParticleState:
         self.kind_np = particles.kind.astype(np.int32)
         self.x.from_numpy(particles.x.astype(np.float64 if real == ti.f64 else np.float32))
         self.kind.from_numpy(self.kind_np)
+        if particles.v is not None:                        # a fluid block's initial velocity
+            self.v.from_numpy(particles.v.astype(np.float64 if real == ti.f64 else np.float32))
         self.active.fill(1)
 
     def field(self, name: str):

@@ -46,8 +46,8 @@ class NeumannRows:
         out = ti.Vector([0.0, 0.0], dt=self.ppe.s.real)
         if w > 0 and j < self.ppe.rows and self.ppe.s.kind[j] == FLUID:
             h = self.ppe.rho * self.ppe.g * xij[self.ppe.s.dim - 1]
-            if ti.static(self.ppe.moving_tank):
-                h += self.ppe.rho * self.ppe.tank_acc[None].dot(xij)
+            if ti.static(self.ppe.moving_tank):   # the wall's acceleration midway between the two
+                h += self.ppe.rho * self.ppe.frame.acceleration_at(self.ppe.s.x[i] + 0.5 * xij).dot(xij)
             out = ti.Vector([w, w * h], dt=self.ppe.s.real)
             if self.ppe.unknown[j]:
                 wq = self.ppe.stored_weight(w)

@@ -4,7 +4,8 @@ import pytest
 
 from taichi_mps.config import CaseError, load_case, resolve
 from taichi_mps.geometry import FLUID
-from taichi_mps.motion import Ramp, Sinusoid, Table
+from taichi_mps.motion import Ramp, Rotation, Sinusoid, Table, embed, project
+from taichi_mps.probes import ProbeSet
 from taichi_mps.simulation import run_case
 from taichi_mps.solver import MPSSolver
 
@@ -114,8 +115,136 @@ def test_walls_follow_the_tank(ti32, dim):
     assert s.excluded == 0
 
 
+def test_rotation_kinematics():
+    """theta(t) = rate tau + A [sin(omega tau + phase) - sin(phase)], and the pose's velocity and acceleration of a
+    tank point are the time derivatives of where the pose carries it (central differences), in 2-D and 3-D: guards
+    against a wrong sign or missing term of omega x r, alpha x r or the centripetal omega x (omega x r)."""
+    for dim, axis in ((2, 1), (3, 0), (3, 2)):
+        m = Rotation(dim, axis=axis, center=(0.3, 0.2, 0.1), amplitude=np.radians(8), omega=2.0, phase=0.4,
+                     start=0.1, rate=np.radians(20))
+        assert m.angle(0.05) == 0 and m.pose(0.05).R.tolist() == np.eye(3).tolist()
+        X = np.array([0.9, 0.4, 0.7])[: dim] if dim == 3 else np.array([0.9, 0.7])
+        for t in (0.3, 1.1, 2.7):
+            ps = m.pose(t)
+            tau = t - 0.1
+            assert m.angle(t) == pytest.approx(np.radians(20) * tau + np.radians(8) * (np.sin(2 * tau + 0.4) - np.sin(0.4)))
+            h = 1e-5
+            x = lambda tt: m.transform(X, tt)
+            r = embed(x(t), dim) - ps.center - ps.d
+            v = ps.u + np.cross(ps.omega, r)
+            a = ps.a + np.cross(ps.alpha, r) + np.cross(ps.omega, np.cross(ps.omega, r))
+            np.testing.assert_allclose((x(t + h) - x(t - h)) / (2 * h), project(v, dim), atol=1e-7)
+            np.testing.assert_allclose((x(t + h) - 2 * x(t) + x(t - h)) / h ** 2, project(a, dim), atol=2e-4)
+            assert np.linalg.norm(x(t) - project(ps.center, dim)) == pytest.approx(
+                np.linalg.norm(X - project(ps.center, dim)))                 # rigid
+
+
+def test_turning_tank_domain_holds_the_walls(ti32):
+    """The domain of a rolling tank holds its walls at every angle it reaches (none is excluded), and walls and
+    ghosts sit at c + R (x0 - c) with the tank's velocity omega x r."""
+    raw = {"geometry": {"tank": [0.6, 0.2, 0.4], "fluid": [{"min": [0, 0, 0], "max": [0.6, 0.2, 0.1]}]},
+           "numerics": {"l0": 0.02, "t_end": 0.5},
+           "motion": {"type": "rotation", "axis": "y", "center": [0.3, 0.1, 0.0], "amplitude": 30.0, "omega": 6.0,
+                      "phase": -90.0 * np.pi / 180}}
+    s = MPSSolver(resolve(raw, 2))
+    x0 = s.particles.x.copy()
+    solid = s.particles.kind != FLUID
+    vmax = 0.0
+    while s.t < 0.5:
+        vmax = s.step(s.choose_dt(vmax)).max_speed
+    assert s.excluded == 0
+    th = s.motion.angle(s.t)
+    assert abs(np.degrees(th)) > 20
+    x, v = s.state.x.to_numpy(), s.state.v.to_numpy()
+    np.testing.assert_allclose(x[solid], s.motion.transform(x0[solid], s.t), atol=1e-5)
+    c = np.array([0.3, 0.0])
+    w = s.motion.angle(s.t, 1)
+    r = x[solid] - c
+    np.testing.assert_allclose(v[solid], w * np.stack([r[:, 1], -r[:, 0]], axis=1), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_turning_tank_holds_solid_body_rotation(ti32):
+    """A closed 2-D tank full of water turning at a constant omega = 4 rad/s about its centre, gravity off, the water
+    started in rigid rotation: the water keeps turning with the tank and its pressure is p_c + rho omega^2 r^2 / 2
+    (p_c fitted).  Measured after 1 s (0.64 turns, l0 = 0.01 m): pressure RMS error 2.1 % of rho omega^2 (L/2)^2 / 2,
+    fitted rho omega^2 / 2 within 2.7 %, velocity RMS error 2.5 % of omega L / 2.  Guards against walls that turn
+    without the velocity omega x r (the run blows up), a tank that does not turn under the spinning water (29 % /
+    16 % / 36 %), or a wrong sign of the rotation."""
+    om, L, l0 = 4.0, 0.4, 0.01
+    c = [L / 2, 0.05, L / 2]
+    raw = {"geometry": {"tank": [L, 0.1, L], "lid": True,
+                        "fluid": [{"min": [0, 0, 0], "max": [L, 0.1, L], "angular_velocity": [0, om, 0], "center": c}]},
+           "physics": {"gravity": 0.0}, "numerics": {"l0": l0},
+           "motion": {"type": "rotation", "axis": "y", "center": c, "rate": float(np.degrees(om))}}
+    s = MPSSolver(resolve(raw, 2))
+    vmax = 0.0
+    while s.t < 1.0:
+        vmax = s.step(s.choose_dt(vmax)).max_speed
+    f = s.particles.kind == FLUID
+    x, p, u = s.state.x.to_numpy()[f], s.state.p.to_numpy()[f], s.state.v.to_numpy()[f]
+    r = x - np.array([L / 2, L / 2])
+    r2 = (r ** 2).sum(axis=1)
+    scale = 0.5 * 1000.0 * om ** 2 * (L / 2) ** 2
+    res = p - 0.5 * 1000.0 * om ** 2 * r2
+    res -= res.mean()
+    assert np.sqrt(np.mean(res ** 2)) < 0.06 * scale
+    slope = np.linalg.lstsq(np.stack([r2, np.ones_like(r2)], axis=1), p, rcond=None)[0][0]
+    assert slope == pytest.approx(0.5 * 1000.0 * om ** 2, rel=0.08)
+    rigid = om * np.stack([r[:, 1], -r[:, 0]], axis=1)             # omega y x r in the x-z plane
+    assert np.sqrt(np.mean(((u - rigid) ** 2).sum(axis=1))) < 0.08 * om * L / 2
+    assert s.excluded == 0
+
+
+@pytest.mark.slow
+def test_slowly_tilted_tank_keeps_a_level_surface(ti32):
+    """A 2-D tank tilted by 10 degrees about its floor's centre over 1.5 s (an orientation table) and held: the water
+    surface stays level in the lab frame and the pressure is hydrostatic below it; two wall probes, which turn with
+    the tank, read the difference rho g (z_left - z_right) of their turned points (time means over 2.3-3 s,
+    l0 = 0.01 m).  Measured: surface slope +0.003 (the floor's is 0.176), pressure RMS 3.2 % of rho g h,
+    P_right - P_left +1 % of its hydrostatic value.  Guards against probes that do not turn with the tank (the
+    difference is then about 0), a wrong sense of rotation (the difference changes sign), or water that follows
+    the walls instead of gravity."""
+    L, H, h, l0 = 0.4, 0.3, 0.15, 0.01
+    raw = {"geometry": {"tank": [L, 0.2, H], "fluid": [{"min": [0, 0, 0], "max": [L, 0.2, h]}]},
+           "numerics": {"l0": l0, "t_end": 3.0},
+           "motion": {"type": "table", "times": [0.0, 0.5, 2.0], "rotation": [0.0, 0.0, 10.0], "center": [L / 2, 0.1, 0.0]},
+           "probes": [{"name": "PL", "kind": "pressure", "position": [0.0, 0.1, 0.05]},
+                      {"name": "PR", "kind": "pressure", "position": [L, 0.1, 0.05]}]}
+    case = resolve(raw, 2)
+    s = MPSSolver(case)
+    probes = ProbeSet(s, case.probes)
+    vmax, slopes, rms, samples = 0.0, [], [], []
+    f = s.particles.kind == FLUID
+    while s.t < 3.0:
+        vmax = s.step(s.choose_dt(vmax)).max_speed
+        if s.t > 2.3 and s.step_count % 5 == 0:
+            x, p, sf = s.state.x.to_numpy(), s.state.p.to_numpy(), s.state.surface.to_numpy() == 1
+            cols = [(x0, x[f & (np.abs(x[:, 0] - x0) < l0), 1].max()) for x0 in np.arange(0.1, 0.3, 0.02)]
+            k, z0 = np.polyfit(*zip(*cols), 1)                      # the top of the water across the middle
+            slopes.append(k)
+            level = z0 + k * x[:, 0] + 0.5 * l0
+            inner = f & ~sf
+            rms.append(np.sqrt(np.mean((p[inner] - 1000 * 9.81 * (level[inner] - x[inner, 1])) ** 2)))
+            samples.append(probes.sample())
+    assert s.excluded == 0
+    assert np.degrees(s.motion.angle(s.t)) == pytest.approx(10.0)
+    assert abs(np.mean(slopes)) < 0.02
+    assert np.mean(rms) < 0.05 * 1000 * 9.81 * h
+    pl, pr = np.mean(samples, axis=0)
+    zl, zr = s.motion.transform(np.array([[0.0, 0.05], [L, 0.05]]), s.t)[:, 1]
+    assert zl - zr > 0.06                                          # +10 degrees about y lowers the +x side
+    assert pr - pl == pytest.approx(1000 * 9.81 * (zl - zr), rel=0.1)
+
+
 @pytest.mark.parametrize("motion,needle", [
     ({"type": "spin"}, "motion.type"),
+    ({"type": "table", "times": [0.0, 1.0]}, "needs displacement rows, rotation rows"),
+    ({"type": "table", "times": [0.0, 1.0], "rotation": [0.0]}, "same length"),
+    ({"type": "rotation", "center": [0.5, 0.5, 0.5]}, "needs an amplitude"),
+    ({"type": "rotation", "center": [0.5, 0.5, 0.5], "amplitude": 5.0}, "needs omega > 0"),
+    ({"type": "rotation", "axis": "x", "center": [0.5, 0.5, 0.5], "rate": 5.0}, "turns about y"),
+    ({"type": "rotation", "rate": 5.0}, "missing required key 'center'"),
     ({"type": "sinusoid", "omega": 1.0}, "missing required key 'amplitude'"),
     ({"type": "sinusoid", "amplitude": 0.1, "omega": -1.0}, "motion.omega: must be > 0"),
     ({"type": "sinusoid", "amplitude": 0.1, "omega": 1.0, "axis": "y"}, "needs the 3-D form"),
@@ -129,3 +258,44 @@ def test_bad_motion(motion, needle):
     with pytest.raises(CaseError) as e:
         resolve(raw, 2)
     assert needle in str(e.value)
+
+
+@pytest.mark.parametrize("probe,needle", [
+    ({"name": "G", "kind": "wave_gauge", "position": [0.5, 0.5, 0.0]}, "not supported in a rotating tank"),
+    ({"name": "P", "kind": "pressure", "position": [1.0, 0.5, 0.2], "diameter": 0.05}, "sensor face"),
+])
+def test_rotating_tank_refuses_lab_frame_probes(probe, needle):
+    raw = {"geometry": {"tank": [1, 1, 1], "fluid": [{"min": [0, 0, 0], "max": [0.5, 1, 0.5]}]},
+           "numerics": {"l0": 0.05}, "probes": [probe],
+           "motion": {"type": "rotation", "center": [0.5, 0.5, 0.5], "amplitude": 5.0, "omega": 1.0}}
+    with pytest.raises(CaseError) as e:
+        resolve(raw, 2)
+    assert needle in str(e.value)
+
+
+@pytest.mark.parametrize("fluid,needle", [
+    ({"min": [0, 0, 0], "max": [0.5, 1, 0.5], "velocity": [0, 1.0, 0]}, "x and z"),
+    ({"min": [0, 0, 0], "max": [0.5, 1, 0.5], "angular_velocity": [1.0, 0, 0]}, "turns about y"),
+    ({"min": [0, 0, 0], "max": [0.5, 1, 0.5], "spin": 1.0}, "unknown key 'spin'"),
+])
+def test_bad_fluid_velocity(fluid, needle):
+    raw = {"geometry": {"tank": [1, 1, 1], "fluid": [fluid]}, "numerics": {"l0": 0.05}}
+    with pytest.raises(CaseError) as e:
+        resolve(raw, 2)
+    assert needle in str(e.value)
+
+
+def test_fluid_block_starts_with_its_velocity(ti32):
+    """velocity + angular_velocity x (x - center), per block, in the particle order the solver uses."""
+    raw = {"geometry": {"tank": [1, 1, 1], "fluid": [
+        {"min": [0, 0, 0], "max": [0.4, 1, 0.4], "velocity": [0.5, 0, -0.2]},
+        {"min": [0.6, 0, 0], "max": [1.0, 1, 0.4], "angular_velocity": [0, 2.0, 0], "center": [0.8, 0, 0.2]}]},
+        "numerics": {"l0": 0.05}}
+    s = MPSSolver(resolve(raw, 2))
+    x, v, k = s.state.x.to_numpy(), s.state.v.to_numpy(), s.particles.kind
+    a = (k == FLUID) & (x[:, 0] < 0.5)
+    b = (k == FLUID) & (x[:, 0] > 0.5)
+    np.testing.assert_allclose(v[a], np.broadcast_to([0.5, -0.2], v[a].shape), atol=1e-6)
+    r = x[b] - [0.8, 0.2]
+    np.testing.assert_allclose(v[b], 2.0 * np.stack([r[:, 1], -r[:, 0]], axis=1), atol=1e-6)
+    assert np.all(v[k != FLUID] == 0)

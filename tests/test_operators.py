@@ -373,7 +373,40 @@ def test_ghost_pressure_reads_a_linear_field(ti64, dim):
     rows = s.ppe.rows
     s.state.p.from_numpy(p)
     s.ppe.unknown.fill(1)
-    s.ppe.tank_acc[None] = [a] + [0.0] * (dim - 1)
+    s.frame.set(s.motion.pose(5.0))          # past the ramp: a along x
+    assert s.frame.a[None][0] == pytest.approx(a)
+    s.ppe.interpolate_ghosts()
+    pg = s.state.p.to_numpy()[rows:]
+    xg = x[rows:]
+    near = np.array([np.any(np.linalg.norm(x[:rows] - xi, axis=1) < s.re_pnd) for xi in xg])
+    assert near.sum() > 20
+    np.testing.assert_allclose(pg[near], p[rows:][near], rtol=1e-10)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_ghost_pressure_reads_a_turning_tanks_field(ti64, dim):
+    """A tank turning steadily at omega about y through its centre c, gravity on: the wall's acceleration at a point
+    is centripetal, -omega^2 r (taichi_mps/tank.py), so still water in solid rotation has
+    p = rho [g (H - z) + omega^2 |r|^2 / 2] + C with r the distance from the axis.  The ghost pressure must reproduce
+    it exactly: the hydrostatic shift takes the acceleration midway between ghost and neighbour, which is exact for
+    this field.  Guards against a missing or wrong-signed centripetal term, the acceleration taken at the centre
+    (the translation only) or at one end of the pair (an error of order omega^2 l0^2), or an axis mix-up."""
+    omega = 3.0
+    raw = {"geometry": {"tank": [0.6, 0.3, 0.5], "fluid": [{"min": [0, 0, 0], "max": [0.6, 0.3, 0.4]}]},
+           "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64"},
+           "motion": {"type": "rotation", "axis": "y", "center": [0.3, 0.15, 0.25], "rate": float(np.degrees(omega))}}
+    s = MPSSolver(resolve(raw, dim))
+    s.grid.build(s.state.x, s.state.active)
+    s.frame.set(s.motion.pose(0.0))          # theta = 0: the reference positions, turning at omega
+    assert s.frame.omega[None][1] == pytest.approx(omega)
+    x = s.state.x.to_numpy()
+    c = np.array([0.3, 0.15, 0.25]) if dim == 3 else np.array([0.3, 0.25])
+    r2 = ((x - c) ** 2)[:, [0, -1]].sum(axis=1)                       # distance from the y axis through c
+    rho, g, H = 1000.0, 9.81, 0.4
+    p = rho * (g * (H - x[:, -1]) + 0.5 * omega ** 2 * r2) + 5000.0
+    rows = s.ppe.rows
+    s.state.p.from_numpy(p)
+    s.ppe.unknown.fill(1)
     s.ppe.interpolate_ghosts()
     pg = s.state.p.to_numpy()[rows:]
     xg = x[rows:]
