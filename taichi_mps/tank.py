@@ -15,17 +15,20 @@ class TankFrame:
         self.rotates = bool(rotates)            # a translation needs no omega, alpha or centre
         self.u = ti.Vector.field(3, real, shape=())        # velocity of the centre (translation), m/s
         self.a = ti.Vector.field(3, real, shape=())        # its acceleration
-        self.omega = ti.Vector.field(3, real, shape=())    # angular velocity, rad/s
-        self.alpha = ti.Vector.field(3, real, shape=())    # angular acceleration
-        self.c = ti.Vector.field(3, real, shape=())        # the rotation centre now (centre + d)
+        self.omega = self.alpha = self.c = None            # a turning tank's only: no rotation code or field else
+        if self.rotates:
+            self.omega = ti.Vector.field(3, real, shape=())    # angular velocity, rad/s
+            self.alpha = ti.Vector.field(3, real, shape=())    # angular acceleration
+            self.c = ti.Vector.field(3, real, shape=())        # the rotation centre now (centre + d)
 
     def set(self, pose):
         """The pose of taichi_mps.motion (3-D vectors) for this step."""
         self.u[None] = list(pose.u)
         self.a[None] = list(pose.a)
-        self.omega[None] = list(pose.omega)
-        self.alpha[None] = list(pose.alpha)
-        self.c[None] = list(pose.center + pose.d)
+        if self.rotates:
+            self.omega[None] = list(pose.omega)
+            self.alpha[None] = list(pose.alpha)
+            self.c[None] = list(pose.center + pose.d)
 
     @ti.func
     def embed(self, v):

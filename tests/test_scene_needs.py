@@ -28,6 +28,16 @@ def test_fixed_tank_compiles_no_motion_kernel(ti32):
     assert _compiled(MPSSolver.move_tank) == before + 1
 
 
+def test_translating_tank_has_no_rotation_state(ti32):
+    """A surging tank's frame carries no angular velocity, acceleration or centre, and compiles no cross product
+    (TankFrame.rotates is a compile-time switch); a rolling tank's does."""
+    s = MPSSolver(load_case("sloshing", dim=2, overrides=["dim2.numerics.l0=0.02"]))
+    assert s.frame is not None and not s.frame.rotates and s.frame.omega is None
+    r = MPSSolver(load_case("sloshing", dim=2, overrides=[
+        "dim2.numerics.l0=0.02", "motion.type=rotation", "motion.axis=y", "motion.center=[0.395, 0.24, 0.0]"]))
+    assert r.frame.rotates and r.frame.omega is not None
+
+
 def test_no_pressure_probe_no_pressure_kernel(ti32):
     before = _compiled(ProbeSet._pressure)
     run_case(load_case("martin_moyce", overrides=["numerics.l0=0.04"]), None, max_steps=2)   # front only
@@ -75,7 +85,8 @@ def test_plain_run_imports_no_rendering_or_motion():
     code = ("import sys, taichi as ti; ti.init(arch=ti.cpu, log_level=ti.ERROR)\n"
             "from taichi_mps.config import load_case\nfrom taichi_mps.simulation import run_case\n"
             "run_case(load_case('hydrostatic', overrides=['numerics.l0=0.05']), None, max_steps=2)\n"
-            "print([m for m in ('taichi_mps.render', 'taichi_mps.motion', 'taichi_mps.plotting', 'matplotlib') "
+            "print([m for m in ('taichi_mps.render', 'taichi_mps.motion', 'taichi_mps.tank', 'taichi_mps.plotting', "
+            "'matplotlib') "
             "if m in sys.modules])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
