@@ -26,6 +26,7 @@ import numpy as np
 DATA = Path(__file__).resolve().parent / "data"
 BUCHNER = "buchner2002_colicchio_dambreak_2d"
 MARTIN_MOYCE = "martin_moyce_1952_surge_front"
+SPHERIC10 = "spheric10_rolling_tank"
 H_BUCHNER = 0.6
 ARRIVAL_THRESHOLD = 0.1         # p* that marks the first impact
 PLATEAU_WINDOW = (3.0, 5.5)     # t* window of the post-impact plateau
@@ -235,6 +236,41 @@ def sloshing_metrics(t, p, omega, start=0.0) -> dict:
     return out
 
 
+def spheric10_peaks():
+    """Sensor 1's impact peak in SPHERIC benchmark 10 (water, 62 mm tank): (mean, SD) in Pa over 100 runs."""
+    import csv
+    with open(DATA / SPHERIC10 / "spheric10_sensor1_peaks.csv") as f:
+        row = next(csv.DictReader(f))
+    return float(row["mean_pa"]), float(row["sd_pa"])
+
+
+def rolling_tank_metrics(t, p, omega, start=0.0, impact_pa=0.0) -> dict:
+    """The impact peak of each excitation period at a lateral-wall sensor (the largest sample of the period, the first
+    half period left out) against SPHERIC 10's 3,710 +- 732 Pa, and when in the period it comes.  A period whose
+    peak stays below ``impact_pa`` (the filling's rho g h: water rising past the sensor, not a wave breaking on it)
+    has no impact and is left out."""
+    T = 2 * math.pi / omega
+    t, p = np.asarray(t), np.asarray(p)
+    mean, sd = spheric10_peaks()
+    peaks, times = [], []
+    k = 0
+    while start + (k + 1.3) * T <= t[-1] + 1e-9:      # a period window of which at least 0.8 T was run
+        m = (t >= start + (k + 0.5) * T) & (t < start + (k + 1.5) * T)
+        if m.any():
+            i = int(np.argmax(p[m]))
+            if p[m][i] >= impact_pa:
+                peaks.append(float(p[m][i]))
+                times.append(float(t[m][i]))
+        k += 1
+    out = {"exp_mean_pa": mean, "exp_sd_pa": sd, "peaks_pa": peaks, "peak_times_s": times}
+    if peaks:
+        out["peak_mean_pa"] = float(np.mean(peaks))
+        out["peaks_within_1sd"] = int(sum(abs(x - mean) <= sd for x in peaks))
+        out["peaks_within_2sd"] = int(sum(abs(x - mean) <= 2 * sd for x in peaks))
+        out["peak_phase"] = [float(((x - start) / T) % 1.0) for x in times]   # fraction of the period
+    return out
+
+
 def global_metrics(probes: dict) -> dict:
     out = {}
     if "fluid_volume" in probes and len(probes["fluid_volume"]):
@@ -270,6 +306,10 @@ def metrics_for(case, probes: dict) -> dict:
         for n, pr in names.items():
             if pr.kind == "pressure":
                 out[f"{n}_sloshing"] = sloshing_metrics(t, probes[n], case.motion.omega, case.motion.start)
+                if case.reference == SPHERIC10:
+                    h = max(b.hi[-1] for b in case.fluid)
+                    out[f"{n}_vs_spheric10"] = rolling_tank_metrics(t, probes[n], case.motion.omega, case.motion.start,
+                                                                    impact_pa=case.density * case.gravity * h)
     out["global"] = global_metrics(probes)
     return out
 

@@ -109,6 +109,18 @@ def _sloshing(m, p):
     return out
 
 
+def _rolling(m, p):
+    """SPHERIC 10: sensor 1's impacts once a period, and their peaks against the experiment's 3,710 +- 732 Pa."""
+    s, r = m.get("S1_sloshing", {}), m.get("S1_vs_spheric10", {})
+    per = s.get("impact_period_rel_error", math.nan)
+    peaks = r.get("peaks_pa", [])
+    inside = r.get("peaks_within_2sd", 0)
+    return [("S1 impact period against the excitation's", _pct(per), "within 5 %", _within(per, 0.05)),
+            ("S1 impact peak of each period (Pa) against 3,710 +- 732 (mean +- SD of 100 runs)",
+             ", ".join(f"{x:.0f}" for x in peaks) or "none", "each within 2 SD",
+             bool(peaks) and inside == len(peaks))] + _volume(m)
+
+
 check(name="hydrostatic-2d", case="hydrostatic", dim=2, overrides={"numerics.t_end": 1.5}, goals=_hydrostatic,
       what="still water, H = 0.5 m, l0 = 0.02 m, means over the last third")
 check(name="martin-moyce-2d", case="martin_moyce", dim=2, overrides={"numerics.t_end": 0.26}, goals=_front,
@@ -124,6 +136,8 @@ check(name="sloshing-2d-static", case="sloshing", dim=2,
       what="sloshing tank before the motion (held until t = 10 s), l0 = 8 mm")
 check(name="sloshing-2d-surge", case="sloshing", dim=2, overrides={"numerics.t_end": 4.5}, goals=_sloshing,
       tiers=("full",), what="sloshing under surge, l0 = 8 mm, 4.5 s")
+check(name="rolling-tank-2d", case="rolling_tank", dim=2, overrides={}, goals=_rolling, tiers=("full",),
+      what="rolling tank (SPHERIC 10, lateral water), l0 = 4 mm, 7.2 s")
 check(name="dambreak-3d-0.01", case="dambreak", dim=3,
       overrides={"numerics.t_end": 1.42, "numerics.l0": 0.01, "output.probe_interval": 0.001},
       goals=_p1(0.04, 0.10, 0.02), tiers=("full",), arch="cuda",

@@ -85,6 +85,24 @@ def test_sloshing_metric_on_a_church_roof_signal():
     assert an.sloshing_metrics(t, q, omega)["double_peak_fraction"] == 0.0
 
 
+def test_rolling_tank_metric_counts_impacts_not_the_rising_water():
+    """SPHERIC 10's metric: one peak per period (the first half period left out), periods whose peak stays below the
+    filling's rho g h left out (water rising past the sensor), each against the experiment's 3,710 +- 732 Pa."""
+    omega = 3.8559
+    T = 2 * math.pi / omega
+    t = np.arange(0, 4.6 * T, 0.0005)
+    p = 500 * np.exp(-((t - 0.9 * T) / 0.1) ** 2)                        # period 1: the water rises, no impact
+    for k, peak in ((2, 3500.0), (3, 5000.0), (4, 9000.0)):
+        p += peak * np.exp(-((t - (k - 0.1) * T) / 0.004) ** 2) + 700 * ((t > (k - 0.1) * T) & (t < (k + 0.2) * T))
+    m = an.rolling_tank_metrics(t, p, omega, impact_pa=912.0)
+    mean, sd = an.spheric10_peaks()
+    assert (mean, sd) == (3710.0, 732.0)
+    np.testing.assert_allclose(m["peaks_pa"], [3500 + 700, 5000 + 700, 9000 + 700], rtol=0.02)   # sampled peaks
+    np.testing.assert_allclose(m["peak_phase"], [0.9, 0.9, 0.9], atol=1e-3)
+    assert m["peaks_within_1sd"] == 1 and m["peaks_within_2sd"] == 1
+    assert len(an.rolling_tank_metrics(t, p, omega)["peaks_pa"]) == 4           # no threshold: the rise counts
+
+
 def test_pareto_front():
     from taichi_mps.study import pareto
     pts = [(1.0, 0.3), (2.0, 0.2), (3.0, 0.25), (4.0, 0.1), (5.0, 0.1), (float("nan"), 0.0)]

@@ -15,6 +15,8 @@ from taichi_mps.simulation import run_case
 @pytest.mark.parametrize("dim", [2, 3])
 def test_case_runs_a_few_steps(ti32, name, dim):
     over = ["numerics.l0=0.05"] if dim == 3 else []
+    if name == "rolling_tank" and dim == 3:
+        over = ["numerics.l0=0.02"]            # the tank is 62 mm thick: at least two spacings across
     over += [f"dim{dim}.{o}" for o in over]
     case = load_case(name, dim=dim, overrides=over)
     res = run_case(case, None, max_steps=8)
