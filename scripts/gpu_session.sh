@@ -176,6 +176,14 @@ mg)  # (~9.5 min) issue #16: the multigrid preconditioners on the card.  The CUD
     mkdir -p "$out/hydrostatic3d-0.0125-$v"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125-$v/" 2>/dev/null
   done
   ;;
+mgs)  # (~5 min) the short form of `mg` for a nearly spent budget: the CUDA test, then the paper's size with the
+      # V-cycle and with Jacobi, same card, same call
+  timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  for pc in multigrid jacobi; do
+    timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
+       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
+  done
+  ;;
 mg2)  # (~8 min) after `mg`: small scenes on the card against the host's cores (issue #16 item 4), then the paper's
       # 3-D dam break at the former 3-D default (Courant 0.1, gamma per step) with the multigrid (P1 against the Courant-0.3 run of `mg`)
   for c in "martin_moyce --dim 2" "dambreak --dim 2 --l0 0.01" "dambreak --dim 2 --l0 0.005"; do
