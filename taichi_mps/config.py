@@ -207,6 +207,18 @@ class Box:
 
 
 @dataclass(frozen=True)
+class MeshObstacle:
+    """A solid from a closed surface mesh (taichi_mps/mesh.py): the file (absolute path), its transform, and the
+    box that holds it once transformed."""
+    path: str
+    scale: float
+    rotate: tuple[float, float, float]
+    translate: tuple[float, float, float]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class Probe:
     name: str
     kind: str
@@ -233,7 +245,7 @@ class Case:
     headroom: float
     ghost_layers: int
     fluid: tuple[Box, ...]
-    obstacles: tuple[Box, ...]
+    obstacles: tuple  # Box or MeshObstacle
     density: float
     viscosity: float
     gravity: float
@@ -436,6 +448,27 @@ def _box(where: str, table: Any, dim: int, fluid: bool = False) -> Box:
     return Box(lo, hi, v, w, tuple(float(c) for c in t["center"]))
 
 
+MESH_KEYS = {"mesh": ("str", None, None), "scale": ("float", 1.0, _POS), "rotate": ("vec3", [0.0, 0.0, 0.0], None),
+             "translate": ("vec3", [0.0, 0.0, 0.0], None)}
+
+
+def _obstacle(where: str, table: Any, dim: int):
+    """A [[geometry.obstacles]] entry: a box (min, max) or a closed surface mesh (mesh, scale, rotate, translate)."""
+    if not (isinstance(table, dict) and "mesh" in table):
+        return _box(where, table, dim)
+    t = _check_table(where, table, MESH_KEYS)
+    if dim != 3:
+        raise CaseError(f"{where}: a mesh obstacle needs the 3-D form of the case (--dim 3)")
+    from .mesh import MeshError, load_mesh
+    try:
+        V, _ = load_mesh(t["mesh"], t["scale"], t["rotate"], t["translate"])
+    except MeshError as e:
+        raise CaseError(f"{where}: {e}") from None
+    return MeshObstacle(str(t["mesh"]), float(t["scale"]), tuple(float(v) for v in t["rotate"]),
+                        tuple(float(v) for v in t["translate"]), tuple(float(v) for v in V.min(axis=0)),
+                        tuple(float(v) for v in V.max(axis=0)))
+
+
 def _embed3(v: tuple[float, ...], dim: int) -> tuple[float, ...]:
     """(x, z) of a 2-D case -> (x, 0, z); 3-D unchanged."""
     return tuple(v) if dim == 3 else (v[0], 0.0, v[1])
@@ -496,12 +529,12 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         for j in range(i):
             if _overlap(fluid[i], fluid[j]):
                 raise CaseError(f"geometry.fluid[{i}]: overlaps geometry.fluid[{j}]; fluid blocks must be disjoint")
-    obstacles = tuple(_box(f"geometry.obstacles[{i}]", b, dim) for i, b in enumerate(g["obstacles"]))
+    obstacles = tuple(_obstacle(f"geometry.obstacles[{i}]", b, dim) for i, b in enumerate(g["obstacles"]))
     for i, ob in enumerate(obstacles):
         if not _inside(ob, tank, tol):
             raise CaseError(f"geometry.obstacles[{i}]: box lies outside the tank 0..{list(tank)}")
         for j, b in enumerate(fluid):
-            if _overlap(ob, b):
+            if isinstance(ob, Box) and _overlap(ob, b):   # a mesh obstacle takes its inside out of the fluid
                 raise CaseError(f"geometry.obstacles[{i}]: overlaps geometry.fluid[{j}]")
     auto_re = AUTO_RE[dim]
     nu["re_pnd"] = nu["re_pnd"] or auto_re
@@ -607,6 +640,9 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
                                       hi=tuple(snap(b.hi[a], a) for a in range(dim))) for b in fluid)
     snapped_obstacles = []
     for i, ob in enumerate(obstacles):
+        if isinstance(ob, MeshObstacle):      # a mesh is not snapped: its particles are the lattice points inside it
+            snapped_obstacles.append(ob)
+            continue
         box = Box(tuple(snap(ob.lo[a], a) for a in range(dim)), tuple(snap(ob.hi[a], a) for a in range(dim)))
         if any(box.hi[a] <= box.lo[a] for a in range(dim)):
             raise CaseError(f"geometry.obstacles[{i}]: thinner than half a spacing (l0 = {l0}) on an axis once "
@@ -622,6 +658,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
             for a in range(len(p.position)):
                 v = snapped[a] if abs(p.position[a] - tank[a]) <= tol else min(p.position[a], snapped[a])
                 for ob, sob in zip(obstacles, snapped_obstacles):      # a probe on an obstacle face follows it
+                    if isinstance(ob, MeshObstacle):
+                        continue
                     if a < dim and abs(p.position[a] - ob.lo[a]) <= tol:
                         v = sob.lo[a]
                     elif a < dim and abs(p.position[a] - ob.hi[a]) <= tol:
@@ -760,7 +798,17 @@ def load_raw(name_or_path: str) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{p}: not valid TOML ({e})") from None
     raw.setdefault("name", p.stem)
+    _mesh_paths_absolute(raw, p.resolve().parent)
     return raw
+
+
+def _mesh_paths_absolute(raw: dict, base: Path):
+    """A mesh file named relative to its case file, as an absolute path (in [geometry] and the [dimN] tables)."""
+    for table in [raw] + [raw.get(k) for k in ("dim2", "dim3")]:
+        obs = ((table or {}).get("geometry") or {}).get("obstacles") if isinstance(table, dict) else None
+        for ob in obs if isinstance(obs, list) else []:
+            if isinstance(ob, dict) and isinstance(ob.get("mesh"), str) and not Path(ob["mesh"]).is_absolute():
+                ob["mesh"] = str(base / ob["mesh"])
 
 
 def load_case(name_or_path: str, dim: int | None = None, overrides=()) -> Case:

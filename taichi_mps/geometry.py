@@ -11,14 +11,18 @@ Conventions (all in numpy, before any Taichi field exists):
   the particle number density near the wall; their pressure is interpolated, not solved.
 * An open tank (``lid = false``) has no top layers; the simulation domain extends ``headroom`` above the walls.
 * Box obstacles are solid blocks in the tank: their outer layer is wall, the next ``ghost_layers`` are ghosts.
+  Mesh obstacles (3-D) are the lattice points inside a closed surface mesh (taichi_mps/mesh.py): those less than
+  l0 below its surface are wall, the next ``ghost_layers`` spacings ghosts; the fluid loses the points inside.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from .config import Case
+from .config import Case, MeshObstacle
 
 FLUID, WALL, GHOST = 0, 1, 2
 KIND_NAMES = {FLUID: "fluid", WALL: "wall", GHOST: "ghost"}
@@ -41,11 +45,21 @@ def _block_axis(lo: float, hi: float, l0: float) -> np.ndarray:
     return lo + (np.arange(n) + 0.5) * l0
 
 
-def fluid_particles(case: Case) -> np.ndarray:
-    blocks = []
+def _fluid_blocks(case: Case):
+    """(block, its lattice points) per fluid block, less the points inside a mesh obstacle."""
+    meshes = [ob for ob in case.obstacles if isinstance(ob, MeshObstacle)]
+    out = []
     for b in case.fluid:
         axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
-        blocks.append(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim))
+        x = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim)
+        for ob in meshes:
+            x = x[~_inside_mesh(case, ob, x)]
+        out.append((b, x))
+    return out
+
+
+def fluid_particles(case: Case) -> np.ndarray:
+    blocks = [x for _, x in _fluid_blocks(case)]
     return np.concatenate(blocks) if blocks else np.zeros((0, case.dim))
 
 
@@ -53,9 +67,7 @@ def fluid_velocities(case: Case) -> np.ndarray:
     """The fluid blocks' initial velocities, in the order of ``fluid_particles``: velocity + angular_velocity x
     (x - center) of each block (0 unless the case gives one)."""
     out = []
-    for b in case.fluid:
-        axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
-        x = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim)
+    for b, x in _fluid_blocks(case):
         if case.dim == 2:
             x3 = np.stack([x[:, 0], np.zeros(len(x)), x[:, 1]], axis=1)
         else:
@@ -90,9 +102,59 @@ def tank_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
     return x, kind
 
 
+def _mesh_lattice(case: Case, ob: MeshObstacle):
+    return _mesh_lattice_cached(ob, case.l0, case.ghost_layers)
+
+
+@lru_cache(maxsize=8)
+def _mesh_lattice_cached(ob: MeshObstacle, l0: float, ghost_layers: int):
+    """The lattice axes ((i + 1/2) l0 from the tank's corner, as the fluid's) over the mesh's box, the inside grid
+    and the depth of each inside point below the surface (up to the wall and ghost layers' band)."""
+    from .mesh import depth, inside, load_mesh
+    axes = [(np.arange(math.floor(ob.lo[a] / l0 - 0.5), math.ceil(ob.hi[a] / l0 - 0.5) + 1) + 0.5) * l0
+            for a in range(3)]
+    V, F = load_mesh(ob.path, ob.scale, ob.rotate, ob.translate)
+    ins = inside(V, F, axes)
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    band = (1 + ghost_layers) * l0
+    d = np.full(len(g), band)
+    m = ins.reshape(-1)
+    d[m] = depth(g[m], V, F, band)
+    return axes, ins, g, d
+
+
+def _inside_mesh(case: Case, ob: MeshObstacle, x) -> np.ndarray:
+    """Which lattice points of x lie inside the mesh obstacle."""
+    axes, ins, _, _ = _mesh_lattice(case, ob)
+    idx = [np.rint(x[:, a] / case.l0 - 0.5).astype(np.int64) - np.rint(axes[a][0] / case.l0 - 0.5).astype(np.int64)
+           for a in range(3)]
+    ok = np.all([(idx[a] >= 0) & (idx[a] < len(axes[a])) for a in range(3)], axis=0)
+    out = np.zeros(len(x), bool)
+    out[ok] = ins[idx[0][ok], idx[1][ok], idx[2][ok]]
+    return out
+
+
+def mesh_obstacle_particles(case: Case, ob: MeshObstacle) -> tuple[np.ndarray, np.ndarray]:
+    """The lattice points inside a mesh obstacle within 1 + ghost_layers spacings of its surface: the wall layer
+    (depth < l0, as a box obstacle's outermost layer at l0/2) and ghost layers below it."""
+    _, ins, g, d = _mesh_lattice(case, ob)
+    band = (1 + case.ghost_layers) * case.l0
+    keep = ins.reshape(-1) & (d < band)
+    inner = (g[:, 0] > 0) & (g[:, 1] > 0) & (g[:, 2] > 0)
+    for a in range(3):
+        inner &= g[:, a] < case.tank[a]
+    keep &= inner                        # within the tank (the tank's own walls are there outside it)
+    return g[keep], np.where(d[keep] < case.l0, WALL, GHOST)
+
+
 def obstacle_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
     xs, kinds = [], []
     for b in case.obstacles:
+        if isinstance(b, MeshObstacle):
+            x, k = mesh_obstacle_particles(case, b)
+            xs.append(x)
+            kinds.append(k)
+            continue
         axes = [_block_axis(b.lo[a], b.hi[a], case.l0) for a in range(case.dim)]
         idx = [np.arange(len(ax)) for ax in axes]
         g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim)

@@ -12,6 +12,20 @@ from .geometry import KIND_NAMES
 
 
 def write_case(run_dir: Path, raw: dict):
+    """case.toml, with a copy of every mesh file it names in ``meshes/`` beside it (the run folder reruns alone)."""
+    import copy
+    import shutil
+    raw = copy.deepcopy(raw)
+    for ob in (raw.get("geometry") or {}).get("obstacles") or []:
+        if isinstance(ob, dict) and isinstance(ob.get("mesh"), str):
+            src = Path(ob["mesh"])
+            if not src.is_absolute():             # already relative to this run folder (a resumed run)
+                continue
+            (run_dir / "meshes").mkdir(exist_ok=True)
+            dst = run_dir / "meshes" / src.name
+            if src.resolve() != dst.resolve():
+                shutil.copyfile(src, dst)
+            ob["mesh"] = f"meshes/{src.name}"
     (run_dir / "case.toml").write_text(dump_toml(raw))
 
 

@@ -85,7 +85,7 @@ def test_plain_run_imports_no_rendering_or_motion():
     code = ("import sys, taichi as ti; ti.init(arch=ti.cpu, log_level=ti.ERROR)\n"
             "from taichi_mps.config import load_case\nfrom taichi_mps.simulation import run_case\n"
             "run_case(load_case('hydrostatic', overrides=['numerics.l0=0.05']), None, max_steps=2)\n"
-            "print([m for m in ('taichi_mps.render', 'taichi_mps.motion', 'taichi_mps.tank', 'taichi_mps.plotting', "
+            "print([m for m in ('taichi_mps.render', 'taichi_mps.motion', 'taichi_mps.tank', 'taichi_mps.mesh', 'taichi_mps.plotting', "
             "'matplotlib') "
             "if m in sys.modules])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
