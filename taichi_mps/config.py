@@ -47,7 +47,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "ghost_layers": ("int", -1, None),     # ghost (dummy) layers behind the wall layer; -1 = auto: enough for a
                                                # full PND at the wall, ceil(re_pnd) - 1 (the paper's 2 for re = 2.1)
         "fluid": ("list", None, None),         # [[geometry.fluid]] blocks: min, max
-        "obstacles": ("list", [], None),       # [[geometry.obstacles]] solid boxes: min, max
+        # [[geometry.obstacles]] solids: a box (min, max), or in 3-D a closed surface mesh (mesh = path relative to the
+        # case file, scale, rotate = [rx, ry, rz] degrees about x then y then z, translate; taichi_mps/mesh.py)
+        "obstacles": ("list", [], None),
+        # [[geometry.walls]] (3-D): the tank itself from closed surface meshes (the same keys as a mesh obstacle): its
+        # wall and ghost layers are the lattice points outside the mesh near its surface, the fluid the blocks' points
+        # inside it; the box `tank` is then only the domain that holds the mesh, with no walls of its own
+        "walls": ("list", [], None),
     },
     "physics": {
         "density": ("float", 1000.0, _POS),
@@ -294,6 +300,7 @@ class Case:
     snapshot_precision: str
     probes: tuple[Probe, ...]
     motion: object = None        # taichi_mps.motion.Motion, or None for a fixed tank
+    walls: tuple = ()            # MeshObstacle each: a tank from meshes ([[geometry.walls]]); () = the box's walls
     render: dict = field(default_factory=dict, compare=False)  # the [render] table (used only when rendering)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -530,6 +537,17 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
             if _overlap(fluid[i], fluid[j]):
                 raise CaseError(f"geometry.fluid[{i}]: overlaps geometry.fluid[{j}]; fluid blocks must be disjoint")
     obstacles = tuple(_obstacle(f"geometry.obstacles[{i}]", b, dim) for i, b in enumerate(g["obstacles"]))
+    walls = []
+    for i, w in enumerate(g["walls"]):
+        where = f"geometry.walls[{i}]"
+        if not (isinstance(w, dict) and "mesh" in w):
+            raise CaseError(f"{where}: a wall is a closed surface mesh: give mesh = \"file.stl\" (and scale, rotate, "
+                            "translate)")
+        walls.append(_obstacle(where, w, dim))
+        if not _inside(walls[-1], tuple(L for L in _project(g["tank"], dim)), 1e-9 * max(g["tank"])):
+            raise CaseError(f"{where}: the mesh ({[round(v, 4) for v in walls[-1].lo]} .. "
+                            f"{[round(v, 4) for v in walls[-1].hi]}) must lie within the box tank 0 .. {list(g['tank'])}, "
+                            "which is the domain that holds it")
     for i, ob in enumerate(obstacles):
         if not _inside(ob, tank, tol):
             raise CaseError(f"geometry.obstacles[{i}]: box lies outside the tank 0..{list(tank)}")
@@ -671,7 +689,7 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
 
     return Case(name=top["name"], description=top["description"], reference=top["reference"], dim=dim,
                 tank=tank, lid=g["lid"], headroom=g["headroom"], ghost_layers=g["ghost_layers"], fluid=fluid,
-                obstacles=obstacles, **ph, **{k: v for k, v in nu.items()},
+                obstacles=obstacles, walls=tuple(walls), **ph, **{k: v for k, v in nu.items()},
                 **{k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items()},
                 probes=tuple(probes), motion=motion, render=sec["render"], raw=merged)
 
@@ -805,8 +823,9 @@ def load_raw(name_or_path: str) -> dict:
 def _mesh_paths_absolute(raw: dict, base: Path):
     """A mesh file named relative to its case file, as an absolute path (in [geometry] and the [dimN] tables)."""
     for table in [raw] + [raw.get(k) for k in ("dim2", "dim3")]:
-        obs = ((table or {}).get("geometry") or {}).get("obstacles") if isinstance(table, dict) else None
-        for ob in obs if isinstance(obs, list) else []:
+        geo = (table or {}).get("geometry") if isinstance(table, dict) else None
+        obs = [e for key in ("obstacles", "walls") for e in ((geo or {}).get(key) or [])] if isinstance(geo, dict) else []
+        for ob in obs:
             if isinstance(ob, dict) and isinstance(ob.get("mesh"), str) and not Path(ob["mesh"]).is_absolute():
                 ob["mesh"] = str(base / ob["mesh"])
 

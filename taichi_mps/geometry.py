@@ -54,6 +54,11 @@ def _fluid_blocks(case: Case):
         x = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.dim)
         for ob in meshes:
             x = x[~_inside_mesh(case, ob, x)]
+        if case.walls:                    # a tank from meshes holds the fluid inside them only
+            keep = np.zeros(len(x), bool)
+            for w in case.walls:
+                keep |= _inside_mesh(case, w, x)
+            x = x[keep]
         out.append((b, x))
     return out
 
@@ -78,8 +83,27 @@ def fluid_velocities(case: Case) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, case.dim))
 
 
+def mesh_wall_particles(case: Case, w: MeshObstacle) -> tuple[np.ndarray, np.ndarray]:
+    """A tank from a closed mesh: the lattice points outside it within 1 + ghost_layers spacings of its surface, the
+    wall layer those less than l0 from it (as the box tank's layer at l0/2 behind each face)."""
+    from .mesh import depth, inside, load_mesh
+    l0, band = case.l0, (1 + case.ghost_layers) * case.l0
+    axes = [(np.arange(math.floor((w.lo[a] - band) / l0 - 0.5), math.ceil((w.hi[a] + band) / l0 - 0.5) + 1) + 0.5) * l0
+            for a in range(3)]
+    V, F = load_mesh(w.path, w.scale, w.rotate, w.translate)
+    out = ~inside(V, F, axes).reshape(-1)
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)[out]
+    d = depth(g, V, F, band)
+    keep = d < band
+    return g[keep], np.where(d[keep] < l0, WALL, GHOST)
+
+
 def tank_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
-    """Wall and ghost particles of the tank: a shell of ``1 + ghost_layers`` layers around the inner box."""
+    """Wall and ghost particles of the tank: a shell of ``1 + ghost_layers`` layers around the inner box, or those
+    of its [[geometry.walls]] meshes."""
+    if case.walls:
+        parts = [mesh_wall_particles(case, w) for w in case.walls]
+        return np.concatenate([x for x, _ in parts]), np.concatenate([k for _, k in parts])
     l0, dim, layers = case.l0, case.dim, 1 + case.ghost_layers
     coords, depth = [], []
     for a in range(dim):
@@ -103,29 +127,23 @@ def tank_particles(case: Case) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _mesh_lattice(case: Case, ob: MeshObstacle):
-    return _mesh_lattice_cached(ob, case.l0, case.ghost_layers)
+    """The lattice axes ((i + 1/2) l0 from the tank's corner, as the fluid's) over the mesh's box and which of its
+    points lie inside the mesh."""
+    return _mesh_lattice_cached(ob, case.l0)
 
 
 @lru_cache(maxsize=8)
-def _mesh_lattice_cached(ob: MeshObstacle, l0: float, ghost_layers: int):
-    """The lattice axes ((i + 1/2) l0 from the tank's corner, as the fluid's) over the mesh's box, the inside grid
-    and the depth of each inside point below the surface (up to the wall and ghost layers' band)."""
-    from .mesh import depth, inside, load_mesh
+def _mesh_lattice_cached(ob: MeshObstacle, l0: float):
+    from .mesh import inside, load_mesh
     axes = [(np.arange(math.floor(ob.lo[a] / l0 - 0.5), math.ceil(ob.hi[a] / l0 - 0.5) + 1) + 0.5) * l0
             for a in range(3)]
     V, F = load_mesh(ob.path, ob.scale, ob.rotate, ob.translate)
-    ins = inside(V, F, axes)
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    band = (1 + ghost_layers) * l0
-    d = np.full(len(g), band)
-    m = ins.reshape(-1)
-    d[m] = depth(g[m], V, F, band)
-    return axes, ins, g, d
+    return axes, inside(V, F, axes)
 
 
 def _inside_mesh(case: Case, ob: MeshObstacle, x) -> np.ndarray:
-    """Which lattice points of x lie inside the mesh obstacle."""
-    axes, ins, _, _ = _mesh_lattice(case, ob)
+    """Which lattice points of x lie inside the mesh."""
+    axes, ins = _mesh_lattice(case, ob)
     idx = [np.rint(x[:, a] / case.l0 - 0.5).astype(np.int64) - np.rint(axes[a][0] / case.l0 - 0.5).astype(np.int64)
            for a in range(3)]
     ok = np.all([(idx[a] >= 0) & (idx[a] < len(axes[a])) for a in range(3)], axis=0)
@@ -137,9 +155,15 @@ def _inside_mesh(case: Case, ob: MeshObstacle, x) -> np.ndarray:
 def mesh_obstacle_particles(case: Case, ob: MeshObstacle) -> tuple[np.ndarray, np.ndarray]:
     """The lattice points inside a mesh obstacle within 1 + ghost_layers spacings of its surface: the wall layer
     (depth < l0, as a box obstacle's outermost layer at l0/2) and ghost layers below it."""
-    _, ins, g, d = _mesh_lattice(case, ob)
+    from .mesh import depth, load_mesh
+    axes, ins = _mesh_lattice(case, ob)
     band = (1 + case.ghost_layers) * case.l0
-    keep = ins.reshape(-1) & (d < band)
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    V, F = load_mesh(ob.path, ob.scale, ob.rotate, ob.translate)
+    d = np.full(len(g), band)
+    m = ins.reshape(-1)
+    d[m] = depth(g[m], V, F, band)
+    keep = m & (d < band)
     inner = (g[:, 0] > 0) & (g[:, 1] > 0) & (g[:, 2] > 0)
     for a in range(3):
         inner &= g[:, a] < case.tank[a]

@@ -16,7 +16,8 @@ def write_case(run_dir: Path, raw: dict):
     import copy
     import shutil
     raw = copy.deepcopy(raw)
-    for ob in (raw.get("geometry") or {}).get("obstacles") or []:
+    geo = raw.get("geometry") or {}
+    for ob in (geo.get("obstacles") or []) + (geo.get("walls") or []):
         if isinstance(ob, dict) and isinstance(ob.get("mesh"), str):
             src = Path(ob["mesh"])
             if not src.is_absolute():             # already relative to this run folder (a resumed run)

@@ -176,3 +176,43 @@ def test_run_folder_keeps_its_mesh(tmp_path, ti32):
     (src / "box.stl").unlink()
     again = load_case(str(run / "case.toml"))
     assert again.obstacles[0].path == str(run / "meshes" / "box.stl")
+
+
+def test_tank_from_a_box_mesh_matches_the_box_tank(tmp_path, ti64):
+    """[[geometry.walls]] with a box mesh of the tank's own size: its wall layer is the closed box tank's, its ghosts
+    are the box tank's within reach of the fluid (the box tank also keeps corner ghosts farther than the layers'
+    depth, which no kernel reaches), the fluid is the same, and every fluid particle next to a wall, edge or corner
+    has PND n0.  Guards against walls on the wrong side of the surface, a missing layer, or fluid outside the mesh."""
+    from taichi_mps.solver import MPSSolver
+    L = (0.4, 0.24, 0.32)
+    path = write(tmp_path / "tank.ply", box_vertices([0, 0, 0], L), CUBE_F)
+    base = {"geometry": {"tank": list(L), "lid": True, "fluid": [{"min": [0, 0, 0], "max": [0.4, 0.24, 0.2]}]},
+            "numerics": {"l0": 0.02, "precision": "f64"}}
+    box = build_particles(resolve(base, 3))
+    mesh_case = resolve({**base, "geometry": {**base["geometry"], "walls": [{"mesh": path}]}}, 3)
+    mesh = build_particles(mesh_case)
+    key = lambda p, kinds: sorted(map(tuple, np.round(p.x[np.isin(p.kind, kinds)], 9)))
+    assert key(mesh, [FLUID]) == key(box, [FLUID]) and key(mesh, [WALL]) == key(box, [WALL])
+    bg, mg = set(key(box, [GHOST])), set(key(mesh, [GHOST]))
+    assert mg <= bg and len(mg) > 1000
+    band = 3 * 0.02
+    far = np.array(sorted(bg - mg))
+    out = np.maximum(np.maximum(-far, far - np.array(L)), 0.0)
+    assert np.all(np.linalg.norm(out, axis=1) >= band - 1e-9)           # only ghosts beyond the layers' depth
+    s = MPSSolver(mesh_case)
+    s.grid.build(s.state.x, s.state.active)
+    s.pnd()
+    n = s.state.n.to_numpy() / s.n0
+    f = (s.particles.kind == FLUID) & (s.particles.x[:, 2] < 0.12)
+    np.testing.assert_allclose(n[f], 1.0, atol=1e-9)
+
+
+def test_walls_must_be_meshes_inside_the_box(tmp_path):
+    path = write(tmp_path / "tank.stl", box_vertices([0, 0, 0], [0.5, 0.2, 0.2]), CUBE_F)
+    raw = {"geometry": {"tank": [0.4, 0.2, 0.2], "fluid": [{"min": [0, 0, 0], "max": [0.2, 0.2, 0.1]}],
+                        "walls": [{"mesh": path}]}, "numerics": {"l0": 0.02}}
+    with pytest.raises(CaseError, match="must lie within the box tank"):
+        resolve(raw, 3)
+    raw["geometry"]["walls"] = [{"min": [0, 0, 0], "max": [0.4, 0.2, 0.2]}]
+    with pytest.raises(CaseError, match="a wall is a closed surface mesh"):
+        resolve(raw, 3)
