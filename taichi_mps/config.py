@@ -194,7 +194,8 @@ AUTO_GAMMA_SCALING = {2: "time", 3: "time"}
 AUTO_SHIFTING = {2: "xu", 3: "none"}
 
 TOP_KEYS = {"name": ("str", "", None), "description": ("str", "", None), "dim": ("int", 2, None),
-            "reference": ("str", "", None)}
+            "reference": ("str", "", None),
+            "forms": ("list", [2, 3], None)}    # the dimensions the case has a form in (a mesh tank: [3])
 SECTIONS = set(SCHEMA) | {"probes", "motion", "dim2", "dim3"}
 
 
@@ -505,6 +506,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     dim = top["dim"] if dim is None else dim
     if dim not in (2, 3):
         raise CaseError(f"dim: must be 2 or 3, got {dim!r}")
+    if dim not in top["forms"]:
+        raise CaseError(f"this case has no {dim}-D form (forms = {top['forms']}); run it with --dim {top['forms'][0]}")
     merged = {k: v for k, v in raw.items() if k not in ("dim2", "dim3")}
     over = raw.get(f"dim{dim}", {})
     if not isinstance(over, dict):

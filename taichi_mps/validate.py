@@ -17,6 +17,8 @@ import platform
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 GOALS = {}       # name -> Check, in the order of the README's table
 
 
@@ -121,6 +123,22 @@ def _rolling(m, p):
              bool(peaks) and inside == len(peaks))] + _volume(m)
 
 
+def _spinning(m, p):
+    """Solid-body rotation: each probe's mean over the last second against its rho g (h(r) - z), in rho g H."""
+    out = []
+    t = p["time"]
+    w = t >= t[-1] - 1.0
+    from .config import load_case
+    case = load_case("spinning_cylinder")
+    H = max(b.hi[-1] for b in case.fluid)
+    scale = case.density * case.gravity * H
+    for pr in case.probes:
+        err = (float(np.mean(p[pr.name][w])) - pr.expected) / scale
+        out.append((f"{pr.name} mean over the last 1 s against rho g (h(r) - z), of rho g H", _pct(err), "within 2 %",
+                    _within(err, 0.02)))
+    return out + _volume(m)
+
+
 check(name="hydrostatic-2d", case="hydrostatic", dim=2, overrides={"numerics.t_end": 1.5}, goals=_hydrostatic,
       what="still water, H = 0.5 m, l0 = 0.02 m, means over the last third")
 check(name="martin-moyce-2d", case="martin_moyce", dim=2, overrides={"numerics.t_end": 0.26}, goals=_front,
@@ -138,6 +156,8 @@ check(name="sloshing-2d-surge", case="sloshing", dim=2, overrides={"numerics.t_e
       tiers=("full",), what="sloshing under surge, l0 = 8 mm, 4.5 s")
 check(name="rolling-tank-2d", case="rolling_tank", dim=2, overrides={}, goals=_rolling, tiers=("full",),
       what="rolling tank (SPHERIC 10, lateral water), l0 = 4 mm, 7.2 s")
+check(name="spinning-cylinder-3d", case="spinning_cylinder", dim=3, overrides={}, goals=_spinning,
+      tiers=("full",), what="open cylindrical tank (a mesh) turning at 8 rad/s, water in solid rotation, l0 = 10 mm")
 check(name="dambreak-3d-0.01", case="dambreak", dim=3,
       overrides={"numerics.t_end": 1.42, "numerics.l0": 0.01, "output.probe_interval": 0.001},
       goals=_p1(0.04, 0.10, 0.02), tiers=("full",), arch="cuda",

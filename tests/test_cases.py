@@ -7,13 +7,19 @@ import h5py
 import numpy as np
 import pytest
 
-from taichi_mps.config import list_cases, load_case
+from taichi_mps.config import CaseError, list_cases, load_case
 from taichi_mps.simulation import run_case
 
 
 @pytest.mark.parametrize("name", sorted(list_cases()))
 @pytest.mark.parametrize("dim", [2, 3])
 def test_case_runs_a_few_steps(ti32, name, dim):
+    from taichi_mps.config import load_raw
+    forms = load_raw(name).get("forms", [2, 3])
+    if dim not in forms:
+        with pytest.raises(CaseError, match=f"has no {dim}-D form"):      # a clear refusal, not a crash
+            load_case(name, dim=dim)
+        return
     over = ["numerics.l0=0.05"] if dim == 3 else []
     if name == "rolling_tank" and dim == 3:
         over = ["numerics.l0=0.02"]            # the tank is 62 mm thick: at least two spacings across
