@@ -466,7 +466,7 @@ def _obstacle(where: str, table: Any, dim: int):
         return _box(where, table, dim)
     t = _check_table(where, table, MESH_KEYS)
     if dim != 3:
-        raise CaseError(f"{where}: a mesh obstacle needs the 3-D form of the case (--dim 3)")
+        raise CaseError(f"{where}: a mesh needs the 3-D form of the case (--dim 3)")
     from .mesh import MeshError, load_mesh
     try:
         V, _ = load_mesh(t["mesh"], t["scale"], t["rotate"], t["translate"])
@@ -506,6 +506,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     dim = top["dim"] if dim is None else dim
     if dim not in (2, 3):
         raise CaseError(f"dim: must be 2 or 3, got {dim!r}")
+    if not (top["forms"] and all(f in (2, 3) for f in top["forms"])):
+        raise CaseError(f"forms: the case's dimensions, a list of 2 and/or 3, got {top['forms']!r}")
     if dim not in top["forms"]:
         raise CaseError(f"this case has no {dim}-D form (forms = {top['forms']}); run it with --dim {top['forms'][0]}")
     merged = {k: v for k, v in raw.items() if k not in ("dim2", "dim3")}

@@ -159,6 +159,10 @@ def test_mesh_obstacle_needs_3d_and_known_keys(tmp_path):
     path = write(tmp_path / "box.stl", box_vertices([0, 0, 0], [0.2, 0.2, 0.2]), CUBE_F)
     with pytest.raises(CaseError, match="needs the 3-D form"):
         case_with({"mesh": path}, dim=2)
+    raw = {"forms": [4], "geometry": {"tank": [1, 1, 1], "fluid": [{"min": [0, 0, 0], "max": [0.5, 1, 0.5]}]},
+           "numerics": {"l0": 0.05}}
+    with pytest.raises(CaseError, match="forms: the case's dimensions"):
+        resolve(raw, 3)
     with pytest.raises(CaseError, match="unknown key 'scaling'"):
         case_with({"mesh": path, "scaling": 2.0})
 
