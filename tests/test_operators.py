@@ -370,15 +370,20 @@ def test_ghost_pressure_reads_a_linear_field(ti64, dim):
     x = s.state.x.to_numpy()
     L, H, a, rho, g = s.case.tank[0], 0.4, 2.0, 1000.0, 9.81
     p = rho * (g * (H - x[:, -1]) + a * (L / 2 - x[:, 0])) + 5000.0     # positive everywhere near the walls
+    s.frame.set(s.motion.pose(5.0))          # past the ramp: a along x
+    assert s.frame.a[None][0] == pytest.approx(a)
+    _assert_ghosts_read(s, x, p)
+
+
+def _assert_ghosts_read(s, x, p):
+    """Interpolate the ghosts from the prescribed field p (every fluid/wall row an unknown) and check that each
+    ghost within reach of a fluid or wall particle reads p at its own point exactly."""
     rows = s.ppe.rows
     s.state.p.from_numpy(p)
     s.ppe.unknown.fill(1)
-    s.frame.set(s.motion.pose(5.0))          # past the ramp: a along x
-    assert s.frame.a[None][0] == pytest.approx(a)
     s.ppe.interpolate_ghosts()
     pg = s.state.p.to_numpy()[rows:]
-    xg = x[rows:]
-    near = np.array([np.any(np.linalg.norm(x[:rows] - xi, axis=1) < s.re_pnd) for xi in xg])
+    near = np.array([np.any(np.linalg.norm(x[:rows] - xi, axis=1) < s.re_pnd) for xi in x[rows:]])
     assert near.sum() > 20
     np.testing.assert_allclose(pg[near], p[rows:][near], rtol=1e-10)
 
@@ -404,15 +409,7 @@ def test_ghost_pressure_reads_a_turning_tanks_field(ti64, dim):
     r2 = ((x - c) ** 2)[:, [0, -1]].sum(axis=1)                       # distance from the y axis through c
     rho, g, H = 1000.0, 9.81, 0.4
     p = rho * (g * (H - x[:, -1]) + 0.5 * omega ** 2 * r2) + 5000.0
-    rows = s.ppe.rows
-    s.state.p.from_numpy(p)
-    s.ppe.unknown.fill(1)
-    s.ppe.interpolate_ghosts()
-    pg = s.state.p.to_numpy()[rows:]
-    xg = x[rows:]
-    near = np.array([np.any(np.linalg.norm(x[:rows] - xi, axis=1) < s.re_pnd) for xi in xg])
-    assert near.sum() > 20
-    np.testing.assert_allclose(pg[near], p[rows:][near], rtol=1e-10)
+    _assert_ghosts_read(s, x, p)
 
 
 def test_gamma_scales_with_the_step(ti64):
