@@ -63,16 +63,17 @@ def _fluid_blocks(case: Case):
     return out
 
 
-def fluid_particles(case: Case) -> np.ndarray:
-    blocks = [x for _, x in _fluid_blocks(case)]
-    return np.concatenate(blocks) if blocks else np.zeros((0, case.dim))
+def fluid_particles(case: Case, blocks=None) -> np.ndarray:
+    """The fluid's lattice points (``blocks``: ``_fluid_blocks(case)`` if already at hand)."""
+    xs = [x for _, x in (blocks if blocks is not None else _fluid_blocks(case))]
+    return np.concatenate(xs) if xs else np.zeros((0, case.dim))
 
 
-def fluid_velocities(case: Case) -> np.ndarray:
+def fluid_velocities(case: Case, blocks=None) -> np.ndarray:
     """The fluid blocks' initial velocities, in the order of ``fluid_particles``: velocity + angular_velocity x
     (x - center) of each block (0 unless the case gives one)."""
     out = []
-    for b, x in _fluid_blocks(case):
+    for b, x in (blocks if blocks is not None else _fluid_blocks(case)):
         if case.dim == 2:
             x3 = np.stack([x[:, 0], np.zeros(len(x)), x[:, 1]], axis=1)
         else:
@@ -83,13 +84,19 @@ def fluid_velocities(case: Case) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, case.dim))
 
 
+def _lattice_axes(lo, hi, l0: float, pad: float = 0.0) -> list:
+    """The lattice's coordinates ((i + 1/2) l0 from the tank's corner, as the fluid's) over the box lo - pad ..
+    hi + pad, per axis (3-D)."""
+    return [(np.arange(math.floor((lo[a] - pad) / l0 - 0.5), math.ceil((hi[a] + pad) / l0 - 0.5) + 1) + 0.5) * l0
+            for a in range(3)]
+
+
 def mesh_wall_particles(case: Case, w: MeshObstacle) -> tuple[np.ndarray, np.ndarray]:
     """A tank from a closed mesh: the lattice points outside it within 1 + ghost_layers spacings of its surface, the
     wall layer those less than l0 from it (as the box tank's layer at l0/2 behind each face)."""
     from .mesh import depth, inside, load_mesh
     l0, band = case.l0, (1 + case.ghost_layers) * case.l0
-    axes = [(np.arange(math.floor((w.lo[a] - band) / l0 - 0.5), math.ceil((w.hi[a] + band) / l0 - 0.5) + 1) + 0.5) * l0
-            for a in range(3)]
+    axes = _lattice_axes(w.lo, w.hi, l0, band)
     V, F = load_mesh(w.path, w.scale, w.rotate, w.translate)
     out = ~inside(V, F, axes).reshape(-1)
     g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)[out]
@@ -135,8 +142,7 @@ def _mesh_lattice(case: Case, ob: MeshObstacle):
 @lru_cache(maxsize=8)
 def _mesh_lattice_cached(ob: MeshObstacle, l0: float):
     from .mesh import inside, load_mesh
-    axes = [(np.arange(math.floor(ob.lo[a] / l0 - 0.5), math.ceil(ob.hi[a] / l0 - 0.5) + 1) + 0.5) * l0
-            for a in range(3)]
+    axes = _lattice_axes(ob.lo, ob.hi, l0)
     V, F = load_mesh(ob.path, ob.scale, ob.rotate, ob.translate)
     return axes, inside(V, F, axes)
 
@@ -198,7 +204,8 @@ def build_particles(case: Case) -> ParticleSet:
 
     The order is an invariant the solver relies on: the PPE's rows are the first ``fluid + wall`` particles, so its
     matrix and CG vectors are not allocated for the ghosts (a third of a 3-D scene)."""
-    xf = fluid_particles(case)
+    blocks = _fluid_blocks(case)
+    xf = fluid_particles(case, blocks)
     xw, kw = tank_particles(case)
     xo, ko = obstacle_particles(case)
     x = np.concatenate([xf, xw, xo])
@@ -219,5 +226,5 @@ def build_particles(case: Case) -> ParticleSet:
     x, kind = x[order], kind[order]
     v = None
     if any(b.moving() for b in case.fluid):
-        v = np.concatenate([fluid_velocities(case), np.zeros((len(x) - len(xf), case.dim))])[order]
+        v = np.concatenate([fluid_velocities(case, blocks), np.zeros((len(x) - len(xf), case.dim))])[order]
     return ParticleSet(x=x, kind=kind, domain_lo=lo, domain_hi=hi, v=v)

@@ -205,7 +205,7 @@ class Table(_Kinematics):
         if not self.angles:
             return super().bounds(lo, hi, t_end)
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-        corners = np.array(np.meshgrid(*[[lo[a], hi[a]] for a in range(self.dim)], indexing="ij")).reshape(self.dim, -1).T
+        corners = _box_corners(lo, hi, self.dim)
         ts = np.linspace(self.times[0], self.times[-1], 100 * len(self.times))
         pts = np.concatenate([self.transform(corners, t) for t in ts])
         pad = 0.02 * (hi - lo)           # the spline between the samples
@@ -231,6 +231,11 @@ class Table(_Kinematics):
         """Largest |displacement| per axis (the spline sampled finely between the rows)."""
         ts = np.linspace(self.times[0], self.times[-1], 50 * len(self.times))
         return np.max(np.abs([self._at(t, 0) for t in ts]), axis=0)
+
+
+def _box_corners(lo, hi, dim: int) -> np.ndarray:
+    """The 2^dim corners of the box lo .. hi, (2^dim, dim)."""
+    return np.array(np.meshgrid(*[[lo[a], hi[a]] for a in range(dim)], indexing="ij")).reshape(dim, -1).T
 
 
 def rotation_matrix(axis3, theta: float) -> np.ndarray:
@@ -287,7 +292,7 @@ class Rotation(_Kinematics):
         once |theta| may pass 90 degrees)."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         th = self.max_angle(t_end)
-        corners = np.array(np.meshgrid(*[[lo[a], hi[a]] for a in range(self.dim)], indexing="ij")).reshape(self.dim, -1).T
+        corners = _box_corners(lo, hi, self.dim)
         angles = np.linspace(-th, th, 181) if th < math.pi / 2 else np.linspace(-math.pi, math.pi, 361)
         k = np.zeros(3)
         k[self.axis] = 1.0

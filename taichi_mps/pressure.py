@@ -178,27 +178,23 @@ class PressureSolver:
             self.cnt[i] = 0
             self.b[i] = 0.0
             self.diag[i] = 1.0
-            own = 0                          # a wall row that the wall strategy assembles itself
-            if ti.static(self.walls.own_rows):
-                own = self.s.kind[i] == WALL
-            if self.unknown[i] and own:
+            if self.unknown[i]:
                 ti.atomic_add(self.n_unknown[None], 1)
-                self.walls.assemble_row(i, dt)
-                n = self.cnt[i]
-                ti.atomic_max(self.max_row[None], n)
-                self.cnt[i] = ti.min(n, self.K)
-            elif self.unknown[i]:
-                ti.atomic_add(self.n_unknown[None], 1)
-                acc = self.grid.for_each_neighbour(i, self.s.x, self._row_div_term,
-                                                   ti.Vector([0.0, 0.0, 0.0], dt=self.s.real))
-                div = self.ops.c_grad * acc[2]
-                dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
-                if ti.static(self.deficit_cap < 1.0):     # numerics.pnd_deficit_cap (1 = the paper's eq. 8)
-                    dn = ti.max(dn, -self.deficit_cap)
-                rhs = (1.0 - gamma) * self.rho / dt * div - gamma * self.rho / (dt * dt) * dn
-                self.b[i] = -rhs / self.ops.c_lap + acc[1]      # b_i
-                diag = acc[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
-                self.diag[i] = diag
+                own = 0                      # a wall row that the wall strategy assembles itself
+                if ti.static(self.walls.own_rows):
+                    own = self.s.kind[i] == WALL
+                if own:
+                    self.walls.assemble_row(i, dt)
+                else:
+                    acc = self.grid.for_each_neighbour(i, self.s.x, self._row_div_term,
+                                                       ti.Vector([0.0, 0.0, 0.0], dt=self.s.real))
+                    div = self.ops.c_grad * acc[2]
+                    dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
+                    if ti.static(self.deficit_cap < 1.0):     # numerics.pnd_deficit_cap (1 = the paper's eq. 8)
+                        dn = ti.max(dn, -self.deficit_cap)
+                    rhs = (1.0 - gamma) * self.rho / dt * div - gamma * self.rho / (dt * dt) * dn
+                    self.b[i] = -rhs / self.ops.c_lap + acc[1]      # b_i
+                    self.diag[i] = acc[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
                 n = self.cnt[i]
                 ti.atomic_max(self.max_row[None], n)
                 self.cnt[i] = ti.min(n, self.K)

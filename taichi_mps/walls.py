@@ -32,12 +32,9 @@ class FluidEquationRows:
 
 
 @ti.data_oriented
-class NeumannRows:
+class NeumannRows(FluidEquationRows):
     """``neumann``: see the module's doc."""
     own_rows = True
-
-    def __init__(self, ppe):
-        self.ppe = ppe
 
     @ti.func
     def _term(self, i, j, xij, r):
