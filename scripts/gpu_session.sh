@@ -199,4 +199,24 @@ mg2)  # (~8 min) after `mg`: small scenes on the card against the host's cores (
   mkdir -p "$out/dambreak3d-sensors-0.01-multigrid-c0.1"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
     "$out/dambreak3d-sensors-0.01-multigrid-c0.1/" 2>/dev/null
   ;;
+s4a)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the V-cycle and with Jacobi (same card, same call);
+      # the paper's 3-D dam break at l0 = 0.01 m to t = 1.4 s with today's defaults, the wall-normal divergence and
+      # the wall sensors; 3-D still
+      # water at l0 = 12.5 mm with today's defaults
+  timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  for pc in multigrid jacobi; do
+    timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
+       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
+  done
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  d=/tmp/runs/dambreak3d-sensors-0.01-default
+  timeout ${S4_RUN_S:-210} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 --set numerics.wall_divergence=normal --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
+  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
+    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
+  d=/tmp/runs/hydrostatic3d-0.0125
+  timeout 60 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 --out $d --quiet \
+    2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125.txt"
+  mkdir -p "$out/hydrostatic3d-0.0125"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125/" 2>/dev/null
+  ;;
 esac

@@ -85,6 +85,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # wall particles' PPE rows (taichi_mps/walls.py): "ppe" = the fluid's equation (the paper), "neumann" = the
         # fluid neighbours' pressure carried to the wall hydrostatically (dp/dn = rho (g - a_tank) . n)
         "wall_rows": (("ppe", "neumann"), "ppe", None),
+        # the PPE source's divergence at a wall (taichi_mps/divergence.py): "lattice" = eq. (5) for every pair (the
+        # paper's); "normal" = a fluid row's solid neighbours count only the relative velocity along the wall's
+        # normal, which takes the wall lattice's corrugation out of the wall pressure (docs/method.md)
+        "wall_divergence": (("lattice", "normal"), "normal", None),
         "clamp_negative_pressure": ("bool", True, None),  # use max(p, 0) in the gradient (suppresses tensile clumping)
         # a negative PPE pressure: "clamp" keeps it in the solve (and clamps it in the gradient); "release" makes
         # its particle a p = 0 Dirichlet row and solves again, up to release_passes times (water holds no tension)
@@ -164,7 +168,12 @@ PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
                  "expected": ("float", 0.0, None),
                  # sensor face: 0 = a point sensor; D > 0 (m) averages over a disc of diameter D on the tank face the
                  # probe lies on (a segment of length D in 2-D), as a transducer's membrane does
-                 "diameter": ("float", 0.0, _NONNEG)},
+                 "diameter": ("float", 0.0, _NONNEG),
+                 # mean: the particles' mean pressure; linear: a least-squares plane through their pressures,
+                 # read at the probe's point (exact for a linear field on any particle set, as on an inclined mesh
+                 # face, where the particles in range are not centred on the point); auto: linear in a case with
+                 # mesh walls or obstacles, mean otherwise (on box faces the two agree for a linear field)
+                 "fit": (("auto", "mean", "linear"), "auto", None)},
     "wave_gauge": {"name": ("str", None, None), "kind": ("str", None, None),
                    "position": ("vec3", None, None), "radius": ("float", 1.0, _POS),
                    # fraction: the first height, from the floor up, where the kernel-interpolated fluid fraction
@@ -237,6 +246,7 @@ class Probe:
     diameter: float = 0.0      # pressure: sensor face diameter (m); 0 = point
     normal: int = -1           # pressure with a face: the axis of the tank face it lies on
     method: str = "fraction"   # wave gauge
+    fit: str = "mean"          # pressure: "mean" of the particles in range, or "linear" (least-squares plane)
 
 
 @dataclass(frozen=True)
@@ -271,6 +281,7 @@ class Case:
     alpha_surface: float
     compressibility: float
     wall_rows: str
+    wall_divergence: str
     clamp_negative_pressure: bool
     negative_pressure: str
     release_passes: int
@@ -628,6 +639,10 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         if kind == "pressure":
             kw["expected"] = t["expected"]
             kw["diameter"] = t["diameter"]
+            kw["fit"] = t["fit"]
+            if t["fit"] == "auto":
+                has_mesh = bool(walls) or any(isinstance(o, MeshObstacle) for o in obstacles)
+                kw["fit"] = "linear" if has_mesh else "mean"
             if t["diameter"] > 0:
                 faces = [a for a in range(dim) if min(abs(pos[a]), abs(pos[a] - tank[a])) <= tol]
                 if len(faces) != 1:
@@ -647,10 +662,10 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     motion = _motion(merged.get("motion"), dim)
     if motion is not None and motion.rotates:
         for pr in probes:
-            if pr.kind in ("wave_gauge", "front") or (pr.kind == "pressure" and pr.diameter > 0):
+            if pr.kind == "front" or (pr.kind == "pressure" and pr.diameter > 0):
                 what = "a sensor face (diameter)" if pr.kind == "pressure" else f"a {pr.kind} probe"
                 raise CaseError(f"probes.{pr.name}: {what} is not supported in a rotating tank yet; use point "
-                                f"pressure probes (they turn with the tank)")
+                                f"pressure probes and wave gauges (they turn with the tank)")
 
     # Snap the tank to a whole number of spacings so that fluid, wall and ghost particles form one lattice (no hole
     # or seam in a wall); fluid blocks and wall probes follow the moved faces.  Exact when l0 divides the tank.

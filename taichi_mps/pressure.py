@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .geometry import GHOST, WALL
+from .geometry import FLUID, GHOST, WALL
 from .operators import weight
 from .reduce import PartialSums
 
@@ -68,7 +68,7 @@ class PressureSolver:
                  frame=None, serial: bool = False, matrix_precision: str = "real",
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
-                 wall_rows: str = "ppe"):
+                 wall_rows: str = "ppe", wall_divergence: str = "lattice", n_fluid: int | None = None):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -87,6 +87,10 @@ class PressureSolver:
         self.alpha_c = compressibility
         from .walls import WALL_ROWS
         self.walls = WALL_ROWS[wall_rows](self)     # numerics.wall_rows
+        from .divergence import DIVERGENCES
+        nf = int(np.count_nonzero(state.kind_np == FLUID)) if n_fluid is None else int(n_fluid)
+        self.div = DIVERGENCES[wall_divergence](state, grid, ops, nf,
+                                                rotates=frame is not None and frame.rotates)   # numerics.wall_divergence
         self.K = int(slots)
         self.K_lattice = int(lattice_neighbours)
         self.tol = tol
@@ -154,7 +158,7 @@ class PressureSolver:
     def _row_div_term(self, i, j, xij, r):
         """One traversal for both sums of a row: the Laplacian row's (``_lap_row_term``) and eq. (5)'s divergence."""
         lap = self._lap_row_term(i, j, xij, r)
-        return ti.Vector([lap[0], lap[1], self.ops.div_v_term(i, j, xij, r)], dt=self.s.real)
+        return ti.Vector([lap[0], lap[1], self.div.term(i, j, xij, r)], dt=self.s.real)
 
     def gamma_for(self, dt: float) -> float:
         """eq. (8)'s gamma for a step of dt: the case's gamma, or (``gamma_dt_ref`` > 0, numerics.gamma_scaling =
@@ -165,6 +169,7 @@ class PressureSolver:
         return self.gamma
 
     def assemble(self, dt: float):
+        self.div.update()
         self._assemble(dt, self.gamma_for(dt))
         self.pc.setup()
 

@@ -123,7 +123,8 @@ class MPSSolver:
                                   preconditioner=pc,
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
                                   if pc in ("multigrid", "additive") else None,
-                                  wall_rows=case.wall_rows)
+                                  wall_rows=case.wall_rows, wall_divergence=case.wall_divergence,
+                                  n_fluid=int(np.sum(self.particles.kind == FLUID)))
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it

@@ -152,8 +152,8 @@ check(name="dambreak-2d-0.01", case="dambreak", dim=2,
 check(name="sloshing-2d-static", case="sloshing", dim=2,
       overrides={"numerics.t_end": 0.8, "motion.start": 10.0}, goals=_sloshing_static,
       what="sloshing tank before the motion (held until t = 10 s), l0 = 8 mm")
-check(name="sloshing-2d-surge", case="sloshing", dim=2, overrides={"numerics.t_end": 4.5}, goals=_sloshing,
-      tiers=("full",), what="sloshing under surge, l0 = 8 mm, 4.5 s")
+check(name="sloshing-2d-surge", case="sloshing", dim=2, overrides={"numerics.t_end": 4.8}, goals=_sloshing,
+      tiers=("full",), what="sloshing under surge, l0 = 8 mm, 4.8 s (the third impact, at 4.5 s, whole)")
 check(name="rolling-tank-2d", case="rolling_tank", dim=2, overrides={}, goals=_rolling, tiers=("full",),
       what="rolling tank (SPHERIC 10, lateral water), l0 = 4 mm, 7.2 s")
 check(name="spinning-cylinder-3d", case="spinning_cylinder", dim=3, overrides={}, goals=_spinning,

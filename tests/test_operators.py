@@ -243,9 +243,9 @@ def test_pnd_deficit_cap_floors_only_the_suction(ti64, dim):
     np.testing.assert_allclose((bh[short] - b0[short]) / K, -0.01, rtol=1e-9)
 
 
-@pytest.mark.parametrize("wall_rows", ["ppe", "neumann"])
+@pytest.mark.parametrize("wall_rows,wall_divergence", [("ppe", "lattice"), ("neumann", "lattice"), ("ppe", "normal")])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows):
+def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_divergence):
     """The PPE the solver assembles equals eq. (8) assembled here in numpy from the particle positions and
     velocities alone (brute-force neighbours, the kernel written out, n0 and lambda from an explicit lattice sum):
     matrix, diagonal (with the surface neighbours and the quasi-compressibility), and right-hand side (divergence
@@ -253,11 +253,14 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows):
     Guards against a wrong sign or factor in the source, a missing surface or wall neighbour in a row, a ghost
     that enters the matrix, or a radius mix-up (PND radius in the Laplacian).  With ``wall_rows = "neumann"`` the
     wall rows are the hydrostatic Neumann condition over the fluid neighbours only (taichi_mps/walls.py): guards
-    against a wall-wall pair left in, a wrong sign of the hydrostatic shift, or an asymmetric fluid-wall weight."""
+    against a wall-wall pair left in, a wrong sign of the hydrostatic shift, or an asymmetric fluid-wall weight.
+    With ``wall_divergence = "normal"`` a fluid row's solid neighbours count only the relative velocity along the
+    solid's normal (taichi_mps/divergence.py; the normals are tested in test_divergence.py): guards against the
+    projection applied to the wrong particle of the pair or to the wall rows."""
     raw = {"geometry": {"tank": [0.6, 0.3, 0.5], "fluid": [{"min": [0.1, 0, 0], "max": [0.5, 0.3, 0.3]}]},
            "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "re_pnd": 2.1, "re_lap": 3.1,
                         "gamma": 0.2, "gamma_scaling": "step", "compressibility": 1e-7,
-                        "collision_distance": 0.0, "wall_rows": wall_rows}}
+                        "collision_distance": 0.0, "wall_rows": wall_rows, "wall_divergence": wall_divergence}}
     s = MPSSolver(resolve(raw, dim))
     rng = np.random.default_rng(11)
     f = s.particles.kind == FLUID
@@ -301,6 +304,15 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows):
     np.fill_diagonal(r, np.inf)
     n = W(r, re_p).sum(axis=1)
     dv = v[None, :, :] - v[:, None, :]
+    if wall_divergence == "normal":                        # fluid row i, solid j: (dv . n_j) n_j
+        nrm = np.zeros_like(x)
+        nrm[s.n_fluid:] = s.ppe.div.nrm.to_numpy()[: s.N - s.n_fluid]
+        # a unit normal on every solid particle that a fluid particle sees (deep corner ghosts have none)
+        seen = (W(np.linalg.norm(x[None, :, :] - x[:, None, :], axis=2), re_p)[kind == FLUID] > 0).any(axis=0)
+        assert np.abs(np.linalg.norm(nrm[seen & (kind != FLUID)], axis=1) - 1).max() < 1e-9
+        pair = (kind[:, None] == FLUID) & (kind[None, :] != FLUID)
+        proj = np.einsum("ijk,jk->ij", dv, nrm)[:, :, None] * nrm[None, :, :]
+        dv = np.where(pair[:, :, None], proj, dv)
     with np.errstate(divide="ignore", invalid="ignore"):
         div = dim / n0_p * np.nansum((dv * d).sum(-1) / r ** 2 * W(r, re_p), axis=1)
     rho, gam = c.density, c.gamma

@@ -64,8 +64,10 @@ def test_sorted_run_is_the_same_flow(ti64):
     """A 2-D dam break (f64) renumbered every step agrees with the unsorted run: only the order of the sums
     differs, so the probes agree to well below the flow's own scales (the CG tolerance is 1e-8 here).  The flow
     carries that round-off up as it goes, through the thresholds of the collision model and the surface test
-    (measured: the fronts 1.5 % of a spacing apart after 0.15 s with the default models, 0.1 % with the p^-form
-    gradient, no shifting and Courant 0.1); a renumbering that mixed up particles would move them by spacings."""
+    (measured: the fronts 5.6 % of a spacing apart after 0.15 s with the default models, 1.5 % with eq. 5's
+    divergence at the wall, where the two runs agree to 0.6 % until a threshold flips at t = 0.1 s; 0.1 % with the
+    p^-form gradient, no shifting and Courant 0.1); a renumbering that mixed up particles would move them by
+    spacings."""
     raw = {"geometry": RAW["geometry"], "numerics": {"l0": 0.02, "t_end": 0.15, "cg_tol": 1e-8, "precision": "f64"},
            "probes": [{"name": "P", "kind": "pressure", "position": [0.6, 0.1, 0.02]},
                       {"name": "front", "kind": "front", "axis": "x"}]}
@@ -76,7 +78,7 @@ def test_sorted_run_is_the_same_flow(ti64):
         assert runs[every].status == "ok"
     a, b = runs[0].probes, runs[1].probes
     assert len(a["time"]) == len(b["time"])
-    assert np.max(np.abs(a["front"] - b["front"])) < 0.05 * 0.02          # well under a spacing
+    assert np.max(np.abs(a["front"] - b["front"])) < 0.1 * 0.02           # well under a spacing
     assert np.max(np.abs(a["fluid_volume"] - b["fluid_volume"])) < 5e-3 * a["fluid_volume"][0]   # measured 0.2 %
     rho_g_h = 1000 * 9.81 * 0.2
     assert np.max(np.abs(a["P"] - b["P"])) < 0.02 * rho_g_h
