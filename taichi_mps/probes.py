@@ -10,6 +10,10 @@
   With ``diameter`` D > 0 the sensor has a face: the mean over the particles within ``radius`` of a disc of
   diameter D on the tank face the probe lies on (a segment of length D in 2-D), as a transducer's membrane
   averages the load on it.  A linear field still reads its value at the centre.
+  With ``fit = "linear"`` (the default in a case with mesh walls or obstacles) the probe reads, at its point, the
+  least-squares plane through the pressures of the particles in range instead of their mean: on an inclined mesh
+  face the lattice's particles in range are not centred on the point (by up to 0.4 l0 along the normal), and the
+  mean would read the field there; the plane reads a linear field exactly on any particle set.
 * ``wave_gauge`` free-surface height at (x[, y]).  ``method = "fraction"`` (the default) reads like a resistive
   gauge: the first height, from the floor up, where the fluid fraction phi(z) = sum_j W(|x_j - z|; re_pnd) / nbar
   falls below 1/2 (nbar: the kernel's integral over a full lattice, per particle volume), between samples l0/4
@@ -51,9 +55,9 @@ class ProbeSet:
         self.l0 = solver.case.l0
         self.probes = list(probes)
         self.names = [p.name for p in self.probes]
-        self._sum = ti.field(ti.f64, shape=())
-        self._cnt = ti.field(ti.i32, shape=())
         self._max = ti.field(ti.f64, shape=())
+        # a pressure probe's sums: count, sum p, sum d (D), sum d p (D), sum d d^T (D x D), d = x - the probe's point
+        self._fit = ti.field(ti.f64, shape=2 + 2 * self.dim + self.dim * self.dim)
         self._imax = ti.field(ti.i32, shape=())       # f32 bits of the front's distance (_front)
         # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (reduce.py)
         self.partials = bool(getattr(solver.ppe, "block_partials", False))
@@ -73,30 +77,54 @@ class ProbeSet:
 
     @ti.kernel
     def _pressure(self, c0: ti.f64, c1: ti.f64, c2: ti.f64, axis: ti.i32, half: ti.f64,
-                       radius: ti.f64) -> ti.f64:
-        """Mean acting pressure of the particles within ``radius`` of a disc (segment in 2-D) of radius ``half`` centred
+                       radius: ti.f64, linear: ti.i32) -> ti.f64:
+        """Acting pressure of the particles within ``radius`` of a disc (segment in 2-D) of radius ``half`` centred
         at c in the tank face normal to ``axis``; ``half`` = 0 is the point sensor (then ``axis`` does not matter):
-        the particles within ``radius`` of c."""
-        self._sum[None] = 0.0
-        self._cnt[None] = 0
+        the particles within ``radius`` of c.  Their mean, or (``linear``) the least-squares plane through their
+        pressures read at c: p_mean - g . (x_mean - c) with g = C^-1 cov(x, p) (the mean where C is singular)."""
+        for k in self._fit:
+            self._fit[k] = 0.0
         c = ti.Vector([c0, c1, c2])
+        D = ti.static(self.dim)
         for i in self.s.x:
             if self.s.active[i]:
                 dn2 = ti.cast(0.0, ti.f64)
                 q2 = ti.cast(0.0, ti.f64)
-                for a in ti.static(range(self.dim)):
-                    d = ti.cast(self.s.x[i][a], ti.f64) - c[a]
+                d = ti.Vector.zero(ti.f64, D)
+                for a in ti.static(range(D)):
+                    d[a] = ti.cast(self.s.x[i][a], ti.f64) - c[a]
                     if a == axis:
-                        dn2 += d * d
+                        dn2 += d[a] * d[a]
                     else:
-                        q2 += d * d
+                        q2 += d[a] * d[a]
                 rim = ti.max(ti.sqrt(q2) - half, 0.0)
                 if dn2 + rim * rim < radius * radius:
-                    self._sum[None] += ti.cast(self.solver.ops.acting_pressure(i), ti.f64)
-                    self._cnt[None] += 1
+                    p = ti.cast(self.solver.ops.acting_pressure(i), ti.f64)
+                    self._fit[0] += 1.0
+                    self._fit[1] += p
+                    for a in ti.static(range(D)):
+                        self._fit[2 + a] += d[a]
+                        self._fit[2 + D + a] += d[a] * p
+                        for b in ti.static(range(D)):
+                            self._fit[2 + 2 * D + a * D + b] += d[a] * d[b]
         out = ti.cast(0.0, ti.f64)
-        if self._cnt[None] > 0:
-            out = self._sum[None] / self._cnt[None]
+        n = self._fit[0]
+        if n > 0:
+            out = self._fit[1] / n
+            if linear and n > D:
+                xm = ti.Vector.zero(ti.f64, D)
+                cxp = ti.Vector.zero(ti.f64, D)
+                C = ti.Matrix.zero(ti.f64, D, D)
+                for a in ti.static(range(D)):
+                    xm[a] = self._fit[2 + a] / n
+                for a in ti.static(range(D)):
+                    cxp[a] = self._fit[2 + D + a] / n - xm[a] * out
+                    for b in ti.static(range(D)):
+                        C[a, b] = self._fit[2 + 2 * D + a * D + b] / n - xm[a] * xm[b]
+                scale = C.trace() / D
+                if scale > 0 and ti.abs(C.determinant()) > 1e-9 * scale ** D:
+                    g = C.inverse() @ cxp
+                    out -= g.dot(xm)
         return out
 
     @ti.func
@@ -107,43 +135,70 @@ class ProbeSet:
         return out
 
     @ti.kernel
-    def _column(self, c0: ti.f64, c1: ti.f64, z0: ti.f64, nz: ti.i32):
-        """Fluid fraction at the column points (c0[, c1], z0 + (k + 1/2) dz), k < nz."""
+    def _column(self, o0: ti.f64, o1: ti.f64, o2: ti.f64, e0: ti.f64, e1: ti.f64, e2: ti.f64, nz: ti.i32):
+        """Fluid fraction at the column points o + (k + 1/2) dz e, k < nz (o: the gauge's foot on the floor, e: the
+        tank's up direction; (o0, o1, o2) and (e0, e1, e2) are [x, y, z], of which the 2-D form uses x and z)."""
         for k in range(nz):
+            o3 = ti.Vector([o0, o1, o2])
+            e3 = ti.Vector([e0, e1, e2])
+            q = o3 + (k + 0.5) * self.dz * e3
             pt = ti.Vector.zero(self.s.real, self.dim)
-            pt[0] = ti.cast(c0, self.s.real)
             if ti.static(self.dim == 3):
-                pt[1] = ti.cast(c1, self.s.real)
-            pt[self.dim - 1] = ti.cast(z0 + (k + 0.5) * self.dz, self.s.real)
+                pt = ti.Vector([q[0], q[1], q[2]], dt=self.s.real)
+            else:
+                pt = ti.Vector([q[0], q[2]], dt=self.s.real)
             self._col[k] = self.grid.reduce_near_point(pt, self.s.x, self._fraction_term,
                                                        ti.cast(0.0, ti.f64)) / self.nbar
 
-    def _fraction_gauge(self, c0: float, c1: float, z0: float, nz: int) -> float:
-        """The first height above z0 where the fluid fraction falls below 1/2 (linear between samples); z0 for a
-        dry column, the column's top if it never falls."""
-        self._column(c0, c1, z0, nz)
+    def _fraction_gauge(self, o, e, nz: int) -> float:
+        """The first distance along e from the foot o where the fluid fraction falls below 1/2 (linear between
+        samples); 0 for a dry column, the column's length if it never falls."""
+        self._column(*o, *e, nz)
         phi = self._col.to_numpy()[:nz]
         below = np.nonzero(phi < 0.5)[0]
         if len(below) == 0:
-            return z0 + nz * self.dz
+            return nz * self.dz
         k = int(below[0])
         if k == 0:
-            return z0 + 0.5 * self.dz * min(1.0, phi[0] / 0.5)
-        zk1, zk = z0 + (k - 0.5) * self.dz, z0 + (k + 0.5) * self.dz
+            return 0.5 * self.dz * min(1.0, phi[0] / 0.5)
+        zk1, zk = (k - 0.5) * self.dz, (k + 0.5) * self.dz
         return float(zk1 + (phi[k - 1] - 0.5) / (phi[k - 1] - phi[k]) * (zk - zk1))
 
     @ti.kernel
-    def _wave_gauge(self, c0: ti.f64, c1: ti.f64, radius: ti.f64) -> ti.f64:
+    def _wave_gauge(self, o0: ti.f64, o1: ti.f64, o2: ti.f64, e0: ti.f64, e1: ti.f64, e2: ti.f64,
+                    radius: ti.f64) -> ti.f64:
+        """The highest fluid particle centre along e above the foot o within ``radius`` of the gauge's line."""
         self._max[None] = -1e30
-        c = ti.Vector([c0, c1])
+        o3 = ti.Vector([o0, o1, o2])
+        e3 = ti.Vector([e0, e1, e2])
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID:
-                d2 = ti.cast(0.0, ti.f64)
-                for a in ti.static(range(self.dim - 1)):
-                    d2 += (ti.cast(self.s.x[i][a], ti.f64) - c[a]) ** 2
-                if d2 < radius * radius:
-                    ti.atomic_max(self._max[None], ti.cast(self.s.x[i][self.dim - 1], ti.f64))
+                d = ti.Vector.zero(ti.f64, 3)
+                if ti.static(self.dim == 3):
+                    d = ti.Vector([ti.cast(self.s.x[i][0], ti.f64), ti.cast(self.s.x[i][1], ti.f64),
+                                   ti.cast(self.s.x[i][2], ti.f64)]) - o3
+                else:
+                    d = ti.Vector([ti.cast(self.s.x[i][0], ti.f64), o1, ti.cast(self.s.x[i][1], ti.f64)]) - o3
+                along = d.dot(e3)
+                if d.norm_sqr() - along * along < radius * radius:
+                    ti.atomic_max(self._max[None], along)
         return self._max[None]
+
+    def _gauge_line(self, position):
+        """A wave gauge's foot on the (moving) floor and the tank's up direction, both [x, y, z]."""
+        m = self.solver.motion
+        ref = list(position) + [0.0]                   # (x[, y]) on the floor, in the tank's frame
+        if m is None:
+            foot = np.asarray(ref, float)
+            up = np.array([0.0, 0.0, 1.0])
+        else:
+            ps = m.pose(self.solver.t)
+            foot = m.transform(np.asarray(ref, float), self.solver.t)
+            up = ps.R @ np.array([0.0, 0.0, 1.0])
+        if self.dim == 2:
+            foot = np.array([foot[0], 0.0, foot[1]])
+            up = np.array([up[0], 0.0, up[2]])
+        return [float(v) for v in foot], [float(v) for v in up]
 
     @ti.func
     def _fluid_nb(self, i, j, xij, r):
@@ -222,14 +277,13 @@ class ProbeSet:
             if p.kind == "pressure":
                 pos = m.transform(p.position, self.solver.t) if m is not None else np.asarray(p.position)
                 out.append(self._pressure(*self._pad(pos), max(p.normal, 0), 0.5 * p.diameter,
-                                               p.radius * self.l0))
+                                               p.radius * self.l0, int(p.fit == "linear")))
             elif p.kind == "wave_gauge" and p.method == "fraction":
-                pos = list(np.asarray(p.position) + d[:-1]) + [0.0]
-                z0 = float(d[-1])            # the (moving) floor
-                out.append(self._fraction_gauge(pos[0], pos[1], z0, self._nz[p.name]) - z0)
+                foot, up = self._gauge_line(p.position)       # measured along the tank's up, from its floor
+                out.append(self._fraction_gauge(foot, up, self._nz[p.name]))
             elif p.kind == "wave_gauge":
-                pos = list(np.asarray(p.position) + d[:-1]) + [0.0]
-                z = self._wave_gauge(pos[0], pos[1], p.radius * self.l0)
+                foot, up = self._gauge_line(p.position)
+                z = self._wave_gauge(*foot, *up, p.radius * self.l0)
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
                 x = self._front(p.axis, p.min_neighbours, float(self.grid.lo[p.axis]))

@@ -220,3 +220,43 @@ def test_walls_must_be_meshes_inside_the_box(tmp_path):
     raw["geometry"]["walls"] = [{"min": [0, 0, 0], "max": [0.4, 0.2, 0.2]}]
     with pytest.raises(CaseError, match="a wall is a closed surface mesh"):
         resolve(raw, 3)
+
+
+@pytest.mark.parametrize("angle", [17.0, 30.0])
+def test_pressure_probe_on_an_inclined_mesh_face_reads_the_field(tmp_path, ti64, angle):
+    """Probes on a turned cube's face (a mesh obstacle) read a prescribed linear pressure field at their points, as
+    probes on a box face do: exactly with the least-squares plane (``fit = "linear"``, the default in a case with
+    meshes).  The mean of the particles in range (``fit = "mean"``) reads it up to 0.4 l0 off the face, because the
+    lattice's particles near an inclined face are not centred on the point: the bug this catches."""
+    from taichi_mps.probes import ProbeSet
+    from taichi_mps.solver import MPSSolver
+    path = write(tmp_path / "cube.obj", box_vertices([-0.12, -0.12, 0.0], [0.12, 0.12, 0.3]), CUBE_F)
+    a = math.radians(angle)
+    n, t = np.array([math.cos(a), math.sin(a), 0.0]), np.array([-math.sin(a), math.cos(a), 0.0])
+    pts = [np.array([0.5, 0.3, z]) + 0.12 * n + s * t for s in (-0.07, -0.02, 0.03, 0.06) for z in (0.12, 0.19)]
+    probes = [{"name": f"{fit}{k}", "kind": "pressure", "position": list(p), "fit": fit}
+              for fit in ("linear", "mean") for k, p in enumerate(pts)]
+    probes.append({"name": "auto0", "kind": "pressure", "position": list(pts[0])})
+    probes.append({"name": "floor_mean", "kind": "pressure", "position": [0.85, 0.3, 0.0], "fit": "mean"})
+    probes.append({"name": "floor_linear", "kind": "pressure", "position": [0.85, 0.3, 0.0], "fit": "linear"})
+    raw = {"geometry": {"tank": [1.0, 0.6, 0.6], "fluid": [{"min": [0, 0, 0], "max": [1.0, 0.6, 0.5]}],
+                        "obstacles": [{"mesh": path, "rotate": [0.0, 0.0, angle], "translate": [0.5, 0.3, 0.0]}]},
+           "numerics": {"l0": 0.02, "precision": "f64"}, "probes": probes}
+    c = resolve(raw, 3)
+    assert {p.name: p.fit for p in c.probes}["auto0"] == "linear"
+    s = MPSSolver(c)
+    grad = 5000.0 * n + 700.0 * t + np.array([0.0, 0.0, -9810.0])     # Pa/m: across, along and down the face
+    x = s.state.x.to_numpy()
+    s.state.p.from_numpy(1.0e4 + x @ grad)
+    s.grid.build(s.state.x, s.state.active)
+    vals = dict(zip([p.name for p in c.probes], ProbeSet(s, c.probes).sample()))
+    worst_mean = 0.0
+    for k, p in enumerate(pts):
+        want = 1.0e4 + p @ grad
+        assert vals[f"linear{k}"] == pytest.approx(want, rel=1e-9), k
+        worst_mean = max(worst_mean, abs(vals[f"mean{k}"] - want))
+    assert vals["auto0"] == pytest.approx(vals["linear0"], rel=1e-12)
+    assert worst_mean > 0.1 * c.l0 * 5000.0                    # the mean reads the field off the face
+    floor = 1.0e4 + np.array([0.85, 0.3, 0.0]) @ grad             # on a box face both read the field
+    assert vals["floor_mean"] == pytest.approx(floor, rel=1e-9)
+    assert vals["floor_linear"] == pytest.approx(floor, rel=1e-9)

@@ -1,4 +1,6 @@
 """Prescribed tank motion: analytic kinematics, walls that follow it exactly, and nothing of it in a fixed tank."""
+import math
+
 import numpy as np
 import pytest
 
@@ -210,11 +212,15 @@ def test_slowly_tilted_tank_keeps_a_level_surface(ti32):
            "numerics": {"l0": l0, "t_end": 3.0},
            "motion": {"type": "table", "times": [0.0, 0.5, 2.0], "rotation": [0.0, 0.0, 10.0], "center": [L / 2, 0.1, 0.0]},
            "probes": [{"name": "PL", "kind": "pressure", "position": [0.0, 0.1, 0.05]},
-                      {"name": "PR", "kind": "pressure", "position": [L, 0.1, 0.05]}]}
+                      {"name": "PR", "kind": "pressure", "position": [L, 0.1, 0.05]},
+                      {"name": "G_mid", "kind": "wave_gauge", "position": [L / 2, 0.1, 0.0]},
+                      {"name": "G_left", "kind": "wave_gauge", "position": [0.1, 0.1, 0.0]},
+                      {"name": "G_left_highest", "kind": "wave_gauge", "position": [0.1, 0.1, 0.0],
+                       "method": "highest"}]}
     case = resolve(raw, 2)
     s = MPSSolver(case)
     probes = ProbeSet(s, case.probes)
-    vmax, slopes, rms, samples = 0.0, [], [], []
+    vmax, slopes, rms, samples, levels_mid = 0.0, [], [], [], []
     f = s.particles.kind == FLUID
     while s.t < 3.0:
         vmax = s.step(s.choose_dt(vmax)).max_speed
@@ -224,6 +230,7 @@ def test_slowly_tilted_tank_keeps_a_level_surface(ti32):
             k, z0 = np.polyfit(*zip(*cols), 1)                      # the top of the water across the middle
             slopes.append(k)
             level = z0 + k * x[:, 0] + 0.5 * l0
+            levels_mid.append(z0 + k * L / 2 + 0.5 * l0)
             inner = f & ~sf
             rms.append(np.sqrt(np.mean((p[inner] - 1000 * 9.81 * (level[inner] - x[inner, 1])) ** 2)))
             samples.append(probes.sample())
@@ -231,10 +238,21 @@ def test_slowly_tilted_tank_keeps_a_level_surface(ti32):
     assert np.degrees(s.motion.angle(s.t)) == pytest.approx(10.0)
     assert abs(np.mean(slopes)) < 0.02
     assert np.mean(rms) < 0.05 * 1000 * 9.81 * h
-    pl, pr = np.mean(samples, axis=0)
+    pl, pr = np.mean(samples, axis=0)[:2]
     zl, zr = s.motion.transform(np.array([[0.0, 0.05], [L, 0.05]]), s.t)[:, 1]
     assert zl - zr > 0.06                                          # +10 degrees about y lowers the +x side
     assert pr - pl == pytest.approx(1000 * 9.81 * (zl - zr), rel=0.1)
+    # wave gauges turn with the tank: each reads, along the tank's tilted up from its foot on the floor, the
+    # distance to the level surface (the top of the water measured above, 0.144 m).  Measured: +2.0 / +2.9 mm
+    # (fraction gauge, centre / left foot), +1.6 mm (highest particle, left).  A gauge left vertical in the lab
+    # would read the level itself at the left foot, which the tilt raises by 17 mm: 15 mm off.
+    names = [p.name for p in case.probes]
+    means = dict(zip(names, np.mean(samples, axis=0)))
+    th = s.motion.angle(s.t)
+    for name, x0 in (("G_mid", L / 2), ("G_left", 0.1), ("G_left_highest", 0.1)):
+        foot_z = s.motion.transform(np.array([x0, 0.0]), s.t)[1]
+        want = (np.mean(levels_mid) - foot_z) / math.cos(th)
+        assert means[name] == pytest.approx(want, abs=0.4 * l0), name
 
 
 @pytest.mark.parametrize("motion,needle", [
@@ -261,7 +279,7 @@ def test_bad_motion(motion, needle):
 
 
 @pytest.mark.parametrize("probe,needle", [
-    ({"name": "G", "kind": "wave_gauge", "position": [0.5, 0.5, 0.0]}, "not supported in a rotating tank"),
+    ({"name": "F", "kind": "front"}, "not supported in a rotating tank"),
     ({"name": "P", "kind": "pressure", "position": [1.0, 0.5, 0.2], "diameter": 0.05}, "sensor face"),
 ])
 def test_rotating_tank_refuses_lab_frame_probes(probe, needle):
