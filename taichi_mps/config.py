@@ -171,8 +171,8 @@ PROBE_SCHEMA: dict[str, dict[str, tuple]] = {
                  "diameter": ("float", 0.0, _NONNEG),
                  # mean: the particles' mean pressure; linear: a least-squares plane through their pressures,
                  # read at the probe's point (exact for a linear field on any particle set, as on an inclined mesh
-                 # face, where the particles in range are not centred on the point); auto: linear in a case with
-                 # mesh walls or obstacles, mean otherwise (on box faces the two agree for a linear field)
+                 # face, where the particles in range are not centred on the point); auto: linear within 3 l0 of an
+                 # inclined mesh face, mean elsewhere (on faces normal to an axis both read a linear field exactly)
                  "fit": (("auto", "mean", "linear"), "auto", None)},
     "wave_gauge": {"name": ("str", None, None), "kind": ("str", None, None),
                    "position": ("vec3", None, None), "radius": ("float", 1.0, _POS),
@@ -506,6 +506,28 @@ def _overlap(a: Box, b: Box) -> bool:
     return all(a.lo[k] < b.hi[k] and b.lo[k] < a.hi[k] for k in range(len(a.lo)))
 
 
+def _near_inclined_face(pos, meshes, reach: float) -> bool:
+    """Whether a mesh triangle that is not normal to an axis lies within ``reach`` of the point (its bounding box,
+    widened by reach, holds the point): a pressure probe there reads through the least-squares plane (fit = auto)."""
+    if not meshes or len(pos) != 3:
+        return False
+    import numpy as np
+
+    from .mesh import load_mesh
+    p = np.asarray(pos, float)
+    for m in meshes:
+        V, F = load_mesh(m.path, m.scale, m.rotate, m.translate)
+        T = V[F]
+        near = np.all((T.min(axis=1) - reach <= p) & (p <= T.max(axis=1) + reach), axis=1)
+        if not near.any():
+            continue
+        n = np.cross(T[near, 1] - T[near, 0], T[near, 2] - T[near, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        if np.any(np.abs(n).max(axis=1) < 1.0 - 1e-6):
+            return True
+    return False
+
+
 def resolve(raw: dict, dim: int | None = None) -> Case:
     """Validate a raw case dictionary and return the :class:`Case` for dimension ``dim`` (default: the case's)."""
     if not isinstance(raw, dict):
@@ -641,8 +663,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
             kw["diameter"] = t["diameter"]
             kw["fit"] = t["fit"]
             if t["fit"] == "auto":
-                has_mesh = bool(walls) or any(isinstance(o, MeshObstacle) for o in obstacles)
-                kw["fit"] = "linear" if has_mesh else "mean"
+                meshes = list(walls) + [o for o in obstacles if isinstance(o, MeshObstacle)]
+                kw["fit"] = "linear" if _near_inclined_face(pos, meshes, 3.0 * nu["l0"]) else "mean"
             if t["diameter"] > 0:
                 faces = [a for a in range(dim) if min(abs(pos[a]), abs(pos[a] - tank[a])) <= tol]
                 if len(faces) != 1:

@@ -10,7 +10,7 @@
   With ``diameter`` D > 0 the sensor has a face: the mean over the particles within ``radius`` of a disc of
   diameter D on the tank face the probe lies on (a segment of length D in 2-D), as a transducer's membrane
   averages the load on it.  A linear field still reads its value at the centre.
-  With ``fit = "linear"`` (the default in a case with mesh walls or obstacles) the probe reads, at its point, the
+  With ``fit = "linear"`` (the default within 3 l0 of an inclined mesh face) the probe reads, at its point, the
   least-squares plane through the pressures of the particles in range instead of their mean: on an inclined mesh
   face the lattice's particles in range are not centred on the point (by up to 0.4 l0 along the normal), and the
   mean would read the field there; the plane reads a linear field exactly on any particle set.

@@ -225,9 +225,10 @@ def test_walls_must_be_meshes_inside_the_box(tmp_path):
 @pytest.mark.parametrize("angle", [17.0, 30.0])
 def test_pressure_probe_on_an_inclined_mesh_face_reads_the_field(tmp_path, ti64, angle):
     """Probes on a turned cube's face (a mesh obstacle) read a prescribed linear pressure field at their points, as
-    probes on a box face do: exactly with the least-squares plane (``fit = "linear"``, the default in a case with
-    meshes).  The mean of the particles in range (``fit = "mean"``) reads it up to 0.4 l0 off the face, because the
-    lattice's particles near an inclined face are not centred on the point: the bug this catches."""
+    probes on a box face do: exactly with the least-squares plane (``fit = "linear"``).  The mean of the particles
+    in range (``fit = "mean"``) reads it up to 0.4 l0 off the face, because the lattice's particles near an inclined
+    face are not centred on the point: the bug this catches.  ``fit = "auto"`` takes the plane within 3 l0 of an
+    inclined face and the mean elsewhere."""
     from taichi_mps.probes import ProbeSet
     from taichi_mps.solver import MPSSolver
     path = write(tmp_path / "cube.obj", box_vertices([-0.12, -0.12, 0.0], [0.12, 0.12, 0.3]), CUBE_F)
@@ -239,11 +240,13 @@ def test_pressure_probe_on_an_inclined_mesh_face_reads_the_field(tmp_path, ti64,
     probes.append({"name": "auto0", "kind": "pressure", "position": list(pts[0])})
     probes.append({"name": "floor_mean", "kind": "pressure", "position": [0.85, 0.3, 0.0], "fit": "mean"})
     probes.append({"name": "floor_linear", "kind": "pressure", "position": [0.85, 0.3, 0.0], "fit": "linear"})
+    probes.append({"name": "floor_auto", "kind": "pressure", "position": [0.85, 0.3, 0.0]})
     raw = {"geometry": {"tank": [1.0, 0.6, 0.6], "fluid": [{"min": [0, 0, 0], "max": [1.0, 0.6, 0.5]}],
                         "obstacles": [{"mesh": path, "rotate": [0.0, 0.0, angle], "translate": [0.5, 0.3, 0.0]}]},
            "numerics": {"l0": 0.02, "precision": "f64"}, "probes": probes}
     c = resolve(raw, 3)
-    assert {p.name: p.fit for p in c.probes}["auto0"] == "linear"
+    fits = {p.name: p.fit for p in c.probes}
+    assert fits["auto0"] == "linear" and fits["floor_auto"] == "mean"   # auto: the plane by inclined faces only
     s = MPSSolver(c)
     grad = 5000.0 * n + 700.0 * t + np.array([0.0, 0.0, -9810.0])     # Pa/m: across, along and down the face
     x = s.state.x.to_numpy()
