@@ -124,7 +124,7 @@ class MPSSolver:
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
                                   if pc in ("multigrid", "additive") else None,
                                   wall_rows=case.wall_rows, wall_divergence=case.wall_divergence,
-                                  n_fluid=int(np.sum(self.particles.kind == FLUID)))
+                                  n_fluid=self.n_fluid)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
