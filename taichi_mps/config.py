@@ -506,26 +506,30 @@ def _overlap(a: Box, b: Box) -> bool:
     return all(a.lo[k] < b.hi[k] and b.lo[k] < a.hi[k] for k in range(len(a.lo)))
 
 
-def _near_inclined_face(pos, meshes, reach: float) -> bool:
-    """Whether a mesh triangle that is not normal to an axis lies within ``reach`` of the point (its bounding box,
-    widened by reach, holds the point): a pressure probe there reads through the least-squares plane (fit = auto)."""
-    if not meshes or len(pos) != 3:
-        return False
+def _inclined_boxes(meshes):
+    """Bounding boxes (lo (n, 3), hi (n, 3)) of the mesh triangles that are not normal to an axis, over all meshes."""
     import numpy as np
 
     from .mesh import load_mesh
-    p = np.asarray(pos, float)
+    los, his = [np.zeros((0, 3))], [np.zeros((0, 3))]
     for m in meshes:
         V, F = load_mesh(m.path, m.scale, m.rotate, m.translate)
         T = V[F]
-        near = np.all((T.min(axis=1) - reach <= p) & (p <= T.max(axis=1) + reach), axis=1)
-        if not near.any():
-            continue
-        n = np.cross(T[near, 1] - T[near, 0], T[near, 2] - T[near, 0])
+        n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-        if np.any(np.abs(n).max(axis=1) < 1.0 - 1e-6):
-            return True
-    return False
+        tilted = np.abs(n).max(axis=1) < 1.0 - 1e-6
+        los.append(T[tilted].min(axis=1))
+        his.append(T[tilted].max(axis=1))
+    return np.concatenate(los), np.concatenate(his)
+
+
+def _near_inclined_face(pos, boxes, reach: float) -> bool:
+    """Whether an inclined mesh triangle (``_inclined_boxes``) lies within ``reach`` of the point (its bounding box,
+    widened by reach, holds it): a pressure probe there reads through the least-squares plane (fit = auto)."""
+    lo, hi = boxes
+    if len(pos) != 3 or not len(lo):
+        return False
+    return bool(((lo - reach <= pos) & (pos <= hi + reach)).all(axis=1).any())
 
 
 def resolve(raw: dict, dim: int | None = None) -> Case:
@@ -636,6 +640,7 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         raise CaseError("probes: expected a list of [[probes]] tables")
     probes = []
     names = set()
+    inclined = None                          # the inclined mesh triangles' boxes (fit = auto), read when needed
     for i, p in enumerate(probes_raw):
         where = f"probes[{i}]"
         if not isinstance(p, dict):
@@ -663,8 +668,9 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
             kw["diameter"] = t["diameter"]
             kw["fit"] = t["fit"]
             if t["fit"] == "auto":
-                meshes = list(walls) + [o for o in obstacles if isinstance(o, MeshObstacle)]
-                kw["fit"] = "linear" if _near_inclined_face(pos, meshes, 3.0 * nu["l0"]) else "mean"
+                if inclined is None:         # read the meshes once, for the first probe that needs them
+                    inclined = _inclined_boxes(list(walls) + [o for o in obstacles if isinstance(o, MeshObstacle)])
+                kw["fit"] = "linear" if _near_inclined_face(pos, inclined, 3.0 * nu["l0"]) else "mean"
             if t["diameter"] > 0:
                 faces = [a for a in range(dim) if min(abs(pos[a]), abs(pos[a] - tank[a])) <= tol]
                 if len(faces) != 1:

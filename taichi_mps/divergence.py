@@ -63,7 +63,6 @@ class NormalDivergence(LatticeDivergence):
             out = r
         return out
 
-
     @ti.func
     def _pair(self, i, j, xij, r):
         """A wall particle and a ghost paired when the wall particle is (one of) the ghost's nearest: the offset

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .geometry import FLUID, GHOST, WALL
+from .geometry import GHOST, WALL
 from .operators import weight
 from .reduce import PartialSums
 
@@ -68,7 +68,7 @@ class PressureSolver:
                  frame=None, serial: bool = False, matrix_precision: str = "real",
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
-                 wall_rows: str = "ppe", wall_divergence: str = "lattice", n_fluid: int | None = None):
+                 wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -88,8 +88,7 @@ class PressureSolver:
         from .walls import WALL_ROWS
         self.walls = WALL_ROWS[wall_rows](self)     # numerics.wall_rows
         from .divergence import DIVERGENCES
-        nf = int(np.count_nonzero(state.kind_np == FLUID)) if n_fluid is None else int(n_fluid)
-        self.div = DIVERGENCES[wall_divergence](state, grid, ops, nf,
+        self.div = DIVERGENCES[wall_divergence](state, grid, ops, n_fluid,
                                                 rotates=frame is not None and frame.rotates)   # numerics.wall_divergence
         self.K = int(slots)
         self.K_lattice = int(lattice_neighbours)

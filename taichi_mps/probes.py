@@ -31,6 +31,7 @@ import numpy as np
 import taichi as ti
 
 from .geometry import FLUID
+from .motion import embed
 from .operators import weight
 from .reduce import PartialSums, decode_max, max_nonneg
 
@@ -186,18 +187,11 @@ class ProbeSet:
 
     def _gauge_line(self, position):
         """A wave gauge's foot on the (moving) floor and the tank's up direction, both [x, y, z]."""
-        m = self.solver.motion
-        ref = list(position) + [0.0]                   # (x[, y]) on the floor, in the tank's frame
-        if m is None:
-            foot = np.asarray(ref, float)
-            up = np.array([0.0, 0.0, 1.0])
-        else:
-            ps = m.pose(self.solver.t)
-            foot = m.transform(np.asarray(ref, float), self.solver.t)
-            up = ps.R @ np.array([0.0, 0.0, 1.0])
-        if self.dim == 2:
-            foot = np.array([foot[0], 0.0, foot[1]])
-            up = np.array([up[0], 0.0, up[2]])
+        m, t = self.solver.motion, self.solver.t
+        ref = np.array(list(position) + [0.0])     # (x[, y]) on the floor, in the tank's frame
+        foot, up = embed(ref, self.dim), np.array([0.0, 0.0, 1.0])
+        if m is not None:
+            foot, up = embed(m.transform(ref, t), self.dim), m.pose(t).R @ up
         return [float(v) for v in foot], [float(v) for v in up]
 
     @ti.func
