@@ -5,8 +5,9 @@ import pytest
 import taichi as ti
 
 from taichi_mps.config import resolve
-from taichi_mps.geometry import FLUID, WALL, build_particles
+from taichi_mps.geometry import FLUID, WALL
 from taichi_mps.solver import MPSSolver
+from test_operators import Probe
 
 
 def _case(dim, **num):
@@ -93,7 +94,9 @@ def test_sliding_flow_has_no_wall_divergence(ti64, dim):
         assert floor.sum() > 0
         np.testing.assert_allclose(div[floor], 0.0, atol=1e-9)
         # the paper's eq. (5) on the same particles: the corrugation, once the lattices are offset
-        lat = s.ops.c_grad * _lattice_div(s)
+        eq5 = Probe(s)
+        eq5.divergence_v()
+        lat = eq5.sca.to_numpy()
         if shift == 0.25:
             assert np.abs(lat[floor]).max() > 1e-3
         # into the floor: the normal part is kept whole (fluid rows; wall rows are eq. (5) in both)
@@ -101,18 +104,10 @@ def test_sliding_flow_has_no_wall_divergence(ti64, dim):
         v[fl, -1] = -1.0
         s.state.v.from_numpy(v)
         pr.run()
-        np.testing.assert_allclose(pr.out.to_numpy()[floor], s.ops.c_grad * _lattice_div(s)[floor], rtol=1e-12,
-                                   atol=1e-12)
+        eq5.divergence_v()
+        lat = eq5.sca.to_numpy()
+        np.testing.assert_allclose(pr.out.to_numpy()[floor], lat[floor], rtol=1e-12, atol=1e-12)
         assert np.abs(pr.out.to_numpy()[floor]).max() > 0.1
         walls = s.particles.kind == WALL
-        np.testing.assert_allclose(pr.out.to_numpy()[walls], s.ops.c_grad * _lattice_div(s)[walls], atol=1e-12)
+        np.testing.assert_allclose(pr.out.to_numpy()[walls], lat[walls], atol=1e-12)
 
-
-def _lattice_div(s):
-    @ti.kernel
-    def k(out: ti.types.ndarray()):
-        for i in s.state.x:
-            out[i] = s.grid.for_each_neighbour(i, s.state.x, s.ops.div_v_term, 0.0)
-    out = np.zeros(s.N)
-    k(out)
-    return out
