@@ -510,8 +510,9 @@ def _inclined_boxes(meshes):
     """Bounding boxes (lo (n, 3), hi (n, 3)) of the mesh triangles that are not normal to an axis, over all meshes."""
     import numpy as np
 
-    from .mesh import load_mesh
     los, his = [np.zeros((0, 3))], [np.zeros((0, 3))]
+    if meshes:                       # a case without meshes must not import the mesh module (test_scene_needs)
+        from .mesh import load_mesh
     for m in meshes:
         V, F = load_mesh(m.path, m.scale, m.rotate, m.translate)
         T = V[F]

@@ -99,6 +99,7 @@ def test_simulation_steps_and_closes():
     ti.reset()
 
 
+@pytest.mark.slow
 def test_many_runs_in_one_process_hold_one_runs_memory():
     """Taichi frees fields only on reset, so the API restarts a Taichi it started between runs: 20 small runs
     in one process.  Measured: resident memory grows by about 5 MB over 20 runs this way, against 12 MB a run

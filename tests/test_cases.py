@@ -11,8 +11,13 @@ from taichi_mps.config import CaseError, list_cases, load_case
 from taichi_mps.simulation import run_case
 
 
-@pytest.mark.parametrize("name", sorted(list_cases()))
-@pytest.mark.parametrize("dim", [2, 3])
+# the 3-D forms of these run in the slow tier: their 3-D paths (boxes, turning walls, meshes) are in the default tier
+# through the 3-D dambreak, hydrostatic and spinning_cylinder forms and tests/test_mesh.py, test_motion.py
+_SLOW_3D = {"dambreak_cylinder", "martin_moyce", "obstacle", "rolling_tank", "sloshing"}
+
+
+@pytest.mark.parametrize("dim,name", [pytest.param(d, n, marks=[pytest.mark.slow] if d == 3 and n in _SLOW_3D else [])
+                                      for d in (2, 3) for n in sorted(list_cases())])
 def test_case_runs_a_few_steps(ti32, name, dim):
     from taichi_mps.config import load_raw
     forms = load_raw(name).get("forms", [2, 3])

@@ -160,7 +160,7 @@ def test_ppe_symmetric_positive_definite_and_cg_matches_dense(ti64, dim, gpu_pat
     np.testing.assert_allclose(s.state.p.to_numpy()[idx], p, rtol=1e-9, atol=1e-9 * np.abs(p).max())
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_ppe_f16_matrix_is_symmetric_definite_and_close(ti64, dim):
     """numerics.matrix_precision = "f16": the stored weights are rounded to half precision, and the diagonal sums
     the rounded weights, so A stays symmetric and definite; it differs from the full-precision A by the rounding
@@ -187,7 +187,7 @@ def test_ppe_f16_matrix_is_symmetric_definite_and_close(ti64, dim):
     assert np.abs(p - p64).max() < 2e-3 * np.abs(p64).max()
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_serial_and_parallel_cg_agree(ti64, dim):
     """The one-kernel serial CG (small CPU problems) and the parallel kernels (CUDA, large problems) share their row
     functions: on the same system they take the same iterations and give the same pressure.  The preconditioner is
@@ -211,7 +211,7 @@ def test_serial_and_parallel_cg_agree(ti64, dim):
     np.testing.assert_allclose(p_p, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_pnd_deficit_cap_floors_only_the_suction(ti64, dim):
     """numerics.pnd_deficit_cap: eq. (8)'s PND term acts on max((n* - n0)/n0, -cap).  On a jittered fluid block (some
     neighbourhoods short, some packed) the source is linear in that term, so b(cap) - b(0) = K max(dn, -cap) with

@@ -188,6 +188,7 @@ def _series(path):
         return {k: f[k][...] for k in f.keys()}
 
 
+@pytest.mark.slow
 def test_checkpoint_sigkill_resume_is_bit_identical(tmp_path):
     """CPU, f64, one thread: a run killed (SIGKILL) after a checkpoint and resumed gives the uninterrupted run's
     probe and step series bit for bit.  The fluid is renumbered every 10 steps, before and after the checkpoint."""

@@ -1,5 +1,6 @@
-"""Physics tier (slow): still water against rho g depth, the column collapse against Martin & Moyce (1952), and the
-3-D dam break's wall impact.  Run with ``pytest -m slow``; the default command runs them too."""
+"""Physics: still water against rho g depth, the column collapse against Martin & Moyce (1952), and the dam breaks'
+wall impact.  The default command (CI) runs the 2-D still water and the 2-D dam break's impact; the rest are the
+slow tier (``pytest -m slow``; ``pytest -m "not long"`` runs both tiers)."""
 import numpy as np
 import pytest
 
@@ -49,7 +50,6 @@ def hydrostatic_2d():
     return _HS["r"]
 
 
-@pytest.mark.slow
 def test_hydrostatic_2d_bottom_pressure_and_volume(ti32):
     s, pairs, bottom, n_start, n_end, H = hydrostatic_2d()
     pgh = RHO * G * H
@@ -184,7 +184,6 @@ def test_dambreak_3d_default_impact(ti32):
     assert P1[after].max() > 0.3 * RHO * G * 0.6
 
 
-@pytest.mark.slow
 def test_dambreak_2d_default_impact(ti32):
     """The 2-D form (Buchner 2002 geometry) runs its default to the end; P1 rises after the front reaches the wall.
     Measured with the default models of 2026-12-16: first impact at t* = 2.65-2.69 (experiment 2.48), plateau p*

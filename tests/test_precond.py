@@ -106,6 +106,7 @@ def test_multigrid_cycle_is_symmetric_definite_and_conditions_the_ppe(ti64, dim,
     assert s.ppe.rz_new[None] == pytest.approx(r[idx] @ (M @ r[idx]), rel=1e-10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dim", [2, 3])
 def test_both_preconditioners_solve_the_dense_system(ti64, dim):
     """Each preconditioner's CG (the serial one-kernel path and the parallel one) gives the dense solve's answer
@@ -128,6 +129,7 @@ def test_both_preconditioners_solve_the_dense_system(ti64, dim):
     assert res["additive", 0] < 0.9 * res["jacobi", 0], res     # a dead coarse correction would be Jacobi
 
 
+@pytest.mark.slow
 def test_multigrid_iterations_do_not_grow_with_resolution(ti32):
     """Issue #16's CPU goal: on the 3-D dam break at l0 = 0.06 and 0.04 m (f32, the default tolerance, the first
     step's system from p = 0) the multigrid CG takes <= 15 iterations and the finer no more than 1.3x the coarser,

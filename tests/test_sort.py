@@ -26,7 +26,7 @@ def test_initial_particles_in_kind_then_cell_order(dim):
         assert np.all(np.diff(cid[ps.kind == k]) >= 0)
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_sort_moves_whole_particles_into_cell_order(ti_debug, dim):
     """Under debug (bounds-checked): after a shuffle-producing flow and one excluded particle, sort_fluid keeps
     every fluid particle's whole record, leaves walls and ghosts alone, puts the fluid in cell order and the

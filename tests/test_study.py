@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -14,6 +16,7 @@ def study(*args):
                           text=True, cwd=ROOT, timeout=600)
 
 
+@pytest.mark.slow
 def test_study_grid_tables_and_resume(tmp_path):
     out = tmp_path / "st"
     args = ["martin_moyce", "--vary", "l0=0.04,0.02", "--vary", "cg_tol=1e-4,1e-6", "--t-end", "0.1",

@@ -3,6 +3,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from taichi_mps import validate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -13,6 +15,7 @@ def _cli(*args, cwd):
                           timeout=600, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_validate_runs_a_check_and_writes_the_report(tmp_path):
     """The column collapse's quick form (a/20): its two front goals pass (measured 8.2 % raw, 1.6 % after the
     shift), and the report names the date, the commit and the machine."""
