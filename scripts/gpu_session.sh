@@ -31,7 +31,7 @@ bench_new_old() {
 }
 case $part in
 runs)
-  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for l0 in 0.02 0.01; do
     d=/tmp/runs/dambreak3d-$l0
     fr=0.02; [ $l0 = 0.01 ] && fr=0.05
@@ -50,7 +50,7 @@ bench)
   timeout 150 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
      --out "$out/bench-l0_0.0045-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
 all)   # everything in one call of at most ~9.5 minutes, the most important first (a cut-off run keeps what it wrote)
-  timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 80 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 240 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 20 \
      --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 110 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
@@ -65,7 +65,7 @@ all)   # everything in one call of at most ~9.5 minutes, the most important firs
   timeout 40 python3 -m taichi_mps bench dambreak --l0 0.01 --precision f64 --archs cuda --steps 10 \
      --out "$out/bench-l0_0.01-f64" 2>&1 | grep -v "^\[Taichi\]" ;;
 mini)  # the short form, for a nearly spent device budget (~6 min)
-  timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 80 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 170 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 10 \
      --cpu-steps 1 --warmup 1 --render-frames 2 --timeout 80 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 70 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda --steps 3 --warmup 1 --cg-iters 5 \
@@ -76,29 +76,29 @@ mini)  # the short form, for a nearly spent device budget (~6 min)
   mkdir -p "$out/dambreak3d-0.02/frames"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/dambreak3d-0.02/"
   cp $d/frames/*.png "$out/dambreak3d-0.02/frames/" 2>/dev/null ;;
 micro) # the shortest form (~4 min): CUDA test, one arch comparison at the paper's size, one at l0 = 0.02
-  timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 80 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 60 python3 -m taichi_mps bench dambreak --l0 0.02 --archs cuda --steps 20 --render-frames 2 \
      --out "$out/bench-l0_0.02-f32" 2>&1 | grep -v "^\[Taichi\]"
   timeout 150 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda,cpu --cpu-threads 1,$(nproc) --steps 10 \
      --cpu-steps 1 --warmup 1 --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
 nano)  # the last resort (~2.5 min): the CUDA test and the paper's size on the card alone
-  timeout 80 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 80 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 90 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 1 --render-frames 2 \
      --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]" ;;
 pico)  # under 3 minutes of budget: the paper's size on the card first, then the CUDA test
   timeout 100 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 1 \
      --out "$out/bench-l0_0.01-f32" 2>&1 | grep -v "^\[Taichi\]"
-  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt" ;;
+  timeout 60 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt" ;;
 reduce)  # the CG's dot products before/after per-block partial sums, then the arch comparison with them (~7 min)
   w=/tmp/w; mkdir -p $w
-  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 60 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 120 python3 scripts/cg_probe.py 0.01 old micro 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-old.txt
   timeout 90 python3 scripts/cg_probe.py 0.01 new 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-new.txt
   card_benches $w 10
   tar czf "$out/results.tgz" -C $w . ;;
 final)  # after the reduction fix: the figures of README / docs/performance.md in one call (~4 min)
   w=/tmp/w; mkdir -p $w
-  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 60 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   timeout 60 python3 scripts/cg_probe.py 0.01 new 2>&1 | grep -v "^\[Taichi\]" | tee $w/probe-new.txt
   card_benches $w 16
   d=$w/dambreak3d-0.02
@@ -109,7 +109,7 @@ paper3d)  # (~9 min) the CUDA test; the current code against 38ad9f4 on the same
   # paper's 3-D dam break at its size (l0 = 0.01 m, 1.12 M particles) as a whole run on the card, for P1 against
   # Buchner at the paper's resolution (a cut-off run keeps its probes). .old/ as for `recheck`.
   w=/tmp/w; mkdir -p $w
-  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 60 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   bench_new_old $w 10 1 50
   tar czf "$out/results.tgz" -C $w .
   d=$w/dambreak3d-0.01
@@ -122,7 +122,7 @@ recheck)  # the code after 38ad9f4 (max speed, probe sums) against 38ad9f4 itsel
   # break at resolutions the CPU cannot reach (~8 min; a cut-off 2-D run keeps its probes). 38ad9f4's package must be in .old/ (carried), made by
   # git archive 38ad9f4 taichi_mps cases | tar -x -C .old
   w=/tmp/w; mkdir -p $w
-  timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 60 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   bench_new_old $w 20 2 60
   for l0 in ${RECHECK_2D:-0.005 0.0035}; do   # RECHECK_2D="0.005" for a short budget
     timeout ${RECHECK_2D_S:-180} python3 -m taichi_mps dambreak --dim 2 --arch cuda --l0 $l0 --quiet --out $w/dambreak2d-$l0 \
@@ -134,7 +134,7 @@ recheck)  # the code after 38ad9f4 (max speed, probe sums) against 38ad9f4 itsel
 impact)  # (~7 min) issue #15/#16/#17 session: the CUDA test; this code against 502892b (in .old/, carried) on the
          # same card; then the paper's 3-D dam break at l0 = 0.01 m to t = 1.4 s with wall sensors at 6, 30, 60, 120
          # and 160 mm (De Courcy's heights and P1), probes every 1 ms
-  timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 100 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   bench_new_old "$out" 10 2 60
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
   # the 2-D default's models in 3-D (eq. 4 + shifting, Courant 0.3, gamma per time), then the 3-D default
@@ -152,7 +152,7 @@ impact)  # (~7 min) issue #15/#16/#17 session: the CUDA test; this code against 
 mg)  # (~9.5 min) issue #16: the multigrid preconditioners on the card.  The CUDA test; the paper's size with each
      # preconditioner, same card, same call; then the paper's 3-D dam break at l0 = 0.01 m with the wall sensors to
      # t = 1.4 s at Courant 0.3 (gamma per time); then 3-D still water at l0 = 12.5 mm at Courant 0.1 and 0.3
-  timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for pc in multigrid additive jacobi; do
     timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 8 --warmup 2 --cg-iters 10 \
        --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
@@ -178,7 +178,7 @@ mg)  # (~9.5 min) issue #16: the multigrid preconditioners on the card.  The CUD
   ;;
 mgs)  # (~5 min) the short form of `mg` for a nearly spent budget: the CUDA test, then the paper's size with the
       # V-cycle and with Jacobi, same card, same call
-  timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for pc in multigrid jacobi; do
     timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
        --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
@@ -203,7 +203,7 @@ s4a)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the V-cycle an
       # the paper's 3-D dam break at l0 = 0.01 m to t = 1.4 s with today's defaults, the wall-normal divergence and
       # the wall sensors; 3-D still
       # water at l0 = 12.5 mm with today's defaults
-  timeout 90 python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for pc in multigrid jacobi; do
     timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
        --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
@@ -212,6 +212,20 @@ s4a)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the V-cycle an
   d=/tmp/runs/dambreak3d-sensors-0.01-default
   timeout ${S4_RUN_S:-210} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
     --set output.probe_interval=0.001 --set numerics.wall_divergence=normal --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
+  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
+    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
+  d=/tmp/runs/hydrostatic3d-0.0125
+  timeout 60 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 --out $d --quiet \
+    2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125.txt"
+  mkdir -p "$out/hydrostatic3d-0.0125"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125/" 2>/dev/null
+  ;;
+s5)  # (~6.5 min) 2026-12-17, for a budget near 600 s: the CUDA test; the paper's 3-D dam break at l0 = 0.01 m with
+     # today's defaults and the wall sensors (cut at S5_RUN_S; a cut-off run keeps its probes); 3-D still water at 12.5 mm
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  d=/tmp/runs/dambreak3d-sensors-0.01-default
+  timeout ${S5_RUN_S:-200} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
   mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
     "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
   d=/tmp/runs/hydrostatic3d-0.0125

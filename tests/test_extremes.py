@@ -36,6 +36,7 @@ def test_gamma_at_both_ends(ti32, gamma):
     assert s["excluded_particles"] == 0 and s["cg_unconverged"] == 0
 
 
+@pytest.mark.slow
 def test_viscosity_zero_and_huge(ti32):
     """nu = 0 compiles no viscous term; nu = 0.1 m^2/s (10^5 x water) is stable because dt obeys the explicit
     viscous limit lambda / (4 D nu), and it takes a good part of the collapse's kinetic energy (measured: 53 % of
@@ -80,6 +81,7 @@ def test_very_coarse_column(ti32):
     assert res.probes["front"][-1] > 0.3
 
 
+@pytest.mark.slow
 def test_f32_at_fine_spacing(ti32):
     """f32 at l0 = 2.5 mm (32,000 fluid particles): the f64-accumulated CG still reaches the default tolerance."""
     raw = _box([0.4, 0.2, 0.25], [([0, 0, 0], [0.4, 0.2, 0.2])], 0.0025)
@@ -88,6 +90,7 @@ def test_f32_at_fine_spacing(ti32):
     assert s["cg_unconverged"] == 0 and s["particles"]["fluid"] == 160 * 80
 
 
+@pytest.mark.slow
 def test_time_step_far_above_courant(ti32):
     """dt = 100 x the Courant step: adaptive dt keeps the run stable; without it the run stops at once and names
     the Courant number."""
@@ -130,7 +133,7 @@ def test_no_fluid_is_a_clear_error():
         resolve(raw, 2)
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_fluid_touching_the_lid(ti32, dim):
     """A closed tank filled to its lid: no free surface at all, so the quasi-compressibility term alone keeps the
     PPE definite; the run stays at rest (pressure finite, nothing moves far)."""

@@ -12,7 +12,7 @@ RAW = {"geometry": {"tank": [0.4, 0.2, 0.3], "headroom": 0.1, "fluid": [{"min": 
        "numerics": {"l0": 0.02}}
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_escaping_particles_excluded_under_debug(ti_debug, dim):
     s = MPSSolver(resolve(RAW, dim))
     # the default multigrid with coarse levels runs bounds-checked too: its cell lookups of excluded particles (cell

@@ -100,7 +100,7 @@ def test_fixed_tank_has_no_motion_state(ti32):
     assert s.motion is None and s.x0 is None
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_walls_follow_the_tank(ti32, dim):
     over = ["dim3.numerics.l0=0.04"] if dim == 3 else ["numerics.l0=0.02"]
     s = MPSSolver(load_case("sloshing", dim=dim, overrides=over))

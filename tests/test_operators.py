@@ -123,7 +123,7 @@ def ppe_system(s, dt):
 
 
 @pytest.mark.parametrize("gpu_path", [False, True])
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_ppe_symmetric_positive_definite_and_cg_matches_dense(ti64, dim, gpu_path, monkeypatch):
     """gpu_path: the solver as built for a GPU (parallel CG with per-block partial dot products, residual checked
     every 8 iterations), run here on the CPU."""

@@ -169,6 +169,7 @@ def test_plot_subcommand(snap_run):
     assert "arrival_tstar" in r.stdout
 
 
+@pytest.mark.slow
 def test_bench_smoke(tmp_path):
     r = cli("bench", "hydrostatic", "--archs", "cpu", "--cpu-threads", "1", "--steps", 1, "--warmup", 1,
             "--cg-iters", 2, "--out", tmp_path / "b")

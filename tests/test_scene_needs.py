@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from taichi_mps.config import load_case
 from taichi_mps.geometry import GHOST, WALL
@@ -38,6 +39,7 @@ def test_translating_tank_has_no_rotation_state(ti32):
     assert r.frame.rotates and r.frame.omega is not None
 
 
+@pytest.mark.slow
 def test_no_pressure_probe_no_pressure_kernel(ti32):
     before = _compiled(ProbeSet._pressure)
     run_case(load_case("martin_moyce", overrides=["numerics.l0=0.04"]), None, max_steps=2)   # front only

@@ -60,6 +60,7 @@ def test_sort_moves_whole_particles_into_cell_order(ti_debug, dim):
     assert not s.sort_fluid()                                # already in order: nothing to do
 
 
+@pytest.mark.slow
 def test_sorted_run_is_the_same_flow(ti64):
     """A 2-D dam break (f64) renumbered every step agrees with the unsorted run: only the order of the sums
     differs, so the probes agree to well below the flow's own scales (the CG tolerance is 1e-8 here).  The flow
