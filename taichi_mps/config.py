@@ -524,13 +524,30 @@ def _inclined_boxes(meshes):
     return np.concatenate(los), np.concatenate(his)
 
 
+def inclined_mesh_boxes(case) -> tuple:
+    """``_inclined_boxes`` over a resolved case's meshes (mesh walls and mesh obstacles)."""
+    return _inclined_boxes(list(case.walls) + [o for o in case.obstacles if isinstance(o, MeshObstacle)])
+
+
+def near_inclined_faces(X, boxes, reach: float):
+    """For each point of X (n, 3), whether an inclined mesh triangle's bounding box widened by ``reach`` holds it."""
+    import numpy as np
+
+    X = np.asarray(X, float)
+    lo, hi = boxes
+    out = np.zeros(len(X), bool)
+    for a in range(0, len(lo), 64):                       # 64 triangles at a time: n x 64 x 3 booleans
+        inside = (lo[None, a:a + 64] - reach <= X[:, None]) & (X[:, None] <= hi[None, a:a + 64] + reach)
+        out |= inside.all(axis=2).any(axis=1)
+    return out
+
+
 def _near_inclined_face(pos, boxes, reach: float) -> bool:
     """Whether an inclined mesh triangle (``_inclined_boxes``) lies within ``reach`` of the point (its bounding box,
     widened by reach, holds it): a pressure probe there reads through the least-squares plane (fit = auto)."""
-    lo, hi = boxes
-    if len(pos) != 3 or not len(lo):
+    if len(pos) != 3 or not len(boxes[0]):
         return False
-    return bool(((lo - reach <= pos) & (pos <= hi + reach)).all(axis=1).any())
+    return bool(near_inclined_faces([pos], boxes, reach)[0])
 
 
 def resolve(raw: dict, dim: int | None = None) -> Case:

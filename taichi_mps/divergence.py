@@ -15,7 +15,14 @@ particles, a wall particle's away from the ghosts paired with it.  Behind a flat
 exactly, up to its edges (a ghost of one face is never paired with the other face's wall particles); at an edge or
 a corner it is the diagonal.  0 where a wall particle has no ghost, as in an obstacle too thin for ghosts (its
 pairs are then as eq. (5)).  Computed once, and again every step for a turning tank.
+
+On an inclined (or curved) mesh face the lattice's normal is a staircase's, not the wall's: fluid sliding along the
+true wall has a velocity along that normal, and projecting on it biases the source.  Solid particles within the
+wall and ghost band of an inclined mesh triangle (its bounding box, solver._staircase) get no normal: their pairs
+are as eq. (5).  Measured on the spinning cylinder (3-D, l0 = 10 mm, docs/validation/): with the staircase normals
+the floor and wall probes read +1.3 / +2.4 % of rho g H high against +0.8 / +1.6 % with eq. (5).
 """
+import numpy as np
 import taichi as ti
 
 from .geometry import FLUID, GHOST, WALL
@@ -26,7 +33,7 @@ from .operators import weight
 class LatticeDivergence:
     """``lattice``: eq. (5) for every pair."""
 
-    def __init__(self, state, grid, ops, n_fluid: int, rotates: bool = False):
+    def __init__(self, state, grid, ops, n_fluid: int, rotates: bool = False, staircase=None):
         self.s, self.grid, self.ops = state, grid, ops
 
     def update(self):
@@ -39,9 +46,10 @@ class LatticeDivergence:
 
 @ti.data_oriented
 class NormalDivergence(LatticeDivergence):
-    """``normal``: see the module's doc.  Owns the solid particles' normals (ids n_fluid .. N-1)."""
+    """``normal``: see the module's doc.  Owns the solid particles' normals (ids n_fluid .. N-1).  ``staircase``:
+    a bool per solid particle (or None: none), those on an inclined mesh face, which get no normal (eq. 5)."""
 
-    def __init__(self, state, grid, ops, n_fluid: int, rotates: bool = False):
+    def __init__(self, state, grid, ops, n_fluid: int, rotates: bool = False, staircase=None):
         super().__init__(state, grid, ops, n_fluid, rotates)
         self.nf = int(n_fluid)
         self.n_solid = state.N - self.nf
@@ -50,6 +58,13 @@ class NormalDivergence(LatticeDivergence):
         self.h = grid.h                      # the cell size: the reach of one neighbour traversal
         self.rotates = bool(rotates)
         self.ready = False
+        self.has_staircase = staircase is not None and bool(np.any(staircase))
+        self._staircase = None
+        if self.has_staircase:
+            if len(staircase) != self.n_solid:
+                raise ValueError(f"staircase: {len(staircase)} flags for {self.n_solid} solid particles")
+            self._staircase = ti.field(ti.u8, shape=self.n_solid)
+            self._staircase.from_numpy(np.asarray(staircase, np.uint8))
 
     def update(self):
         if not self.ready or self.rotates:
@@ -96,6 +111,9 @@ class NormalDivergence(LatticeDivergence):
             n = ti.Vector.zero(self.s.real, self.s.dim)
             if m > 1e-6 * self.h:
                 n = s / m
+            if ti.static(self.has_staircase):
+                if self._staircase[k] != 0:          # on an inclined mesh face: the lattice's normal is not the wall's
+                    n = ti.Vector.zero(self.s.real, self.s.dim)
             self.nrm[k] = n
 
     @ti.func

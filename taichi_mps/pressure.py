@@ -68,7 +68,7 @@ class PressureSolver:
                  frame=None, serial: bool = False, matrix_precision: str = "real",
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
-                 wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int):
+                 wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None):
         self.s, self.grid, self.ops = state, grid, ops
         N, real = state.N, state.real
         self.N = N
@@ -88,8 +88,8 @@ class PressureSolver:
         from .walls import WALL_ROWS
         self.walls = WALL_ROWS[wall_rows](self)     # numerics.wall_rows
         from .divergence import DIVERGENCES
-        self.div = DIVERGENCES[wall_divergence](state, grid, ops, n_fluid,
-                                                rotates=frame is not None and frame.rotates)   # numerics.wall_divergence
+        self.div = DIVERGENCES[wall_divergence](state, grid, ops, n_fluid,   # numerics.wall_divergence
+                                                rotates=frame is not None and frame.rotates, staircase=staircase)
         self.K = int(slots)
         self.K_lattice = int(lattice_neighbours)
         self.tol = tol

@@ -23,7 +23,7 @@ import numpy as np
 import taichi as ti
 
 from .arch import check_running
-from .config import Case
+from .config import Case, MeshObstacle, inclined_mesh_boxes, near_inclined_faces
 from .geometry import FLUID, GHOST, WALL, build_particles
 from .grid import NeighbourGrid
 from .lattice import lattice_constants
@@ -124,7 +124,7 @@ class MPSSolver:
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
                                   if pc in ("multigrid", "additive") else None,
                                   wall_rows=case.wall_rows, wall_divergence=case.wall_divergence,
-                                  n_fluid=self.n_fluid)
+                                  n_fluid=self.n_fluid, staircase=self._staircase(case))
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
@@ -160,6 +160,18 @@ class MPSSolver:
         if self.motion is not None:  # reference positions of the solid particles (only a moving tank has them)
             self.x0 = ti.Vector.field(self.dim, self.real, shape=self.N)
             self.x0.copy_from(self.state.x)
+
+    def _staircase(self, case):
+        """Solid particles (ids n_fluid..N-1) within the wall and ghost band of an inclined mesh triangle: their
+        lattice normal is a staircase's, not the wall's (numerics.wall_divergence = "normal" takes eq. 5 for them).
+        None without meshes (a case without meshes never imports the mesh module)."""
+        if self.dim != 3 or not (case.walls or any(isinstance(o, MeshObstacle) for o in case.obstacles)):
+            return None
+        boxes = inclined_mesh_boxes(case)
+        if not len(boxes[0]):
+            return None
+        reach = (case.ghost_layers + 1.5) * case.l0
+        return near_inclined_faces(self.particles.x[self.n_fluid:], boxes, reach)
 
     # -- 0. prescribed tank motion ------------------------------------------------------------------------------------
     @ti.kernel

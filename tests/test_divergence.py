@@ -111,3 +111,42 @@ def test_sliding_flow_has_no_wall_divergence(ti64, dim):
         walls = s.particles.kind == WALL
         np.testing.assert_allclose(pr.out.to_numpy()[walls], lat[walls], atol=1e-12)
 
+
+
+def test_rigid_rotation_in_a_mesh_cylinder_has_no_divergence(ti64, monkeypatch):
+    """Water turning with a cylindrical mesh tank (u = omega x r for every particle) has no divergence: eq. (5) is 0
+    pair by pair, ((omega x x_ij) . x_ij = 0).  Projected on the lattice's staircase normals of the curved wall it is
+    not ((omega x x_ij) . n != 0): that biased the spinning cylinder's wall pressure (+2.4 % against +1.6 % of rho g H,
+    docs/validation/).  Catches staircase normals on an inclined mesh face, and a mask that misses the flat floor."""
+    from taichi_mps.config import load_case
+
+    def rotating(solver_cls):
+        case = load_case("spinning_cylinder", overrides=['numerics.precision="f64"',
+                                                          'numerics.wall_divergence="normal"'])
+        s = solver_cls(case)
+        s.grid.build(s.state.x, s.state.active)
+        s.ppe.div.update()
+        x = s.particles.x
+        w = np.array([0.0, 0.0, 8.0])
+        s.state.v.from_numpy(np.cross(w, x - np.array([0.1, 0.1, 0.0])))
+        pr = DivProbe(s)
+        pr.run()
+        return s, pr.out.to_numpy()
+
+    s, div = rotating(MPSSolver)
+    fl = s.particles.kind == FLUID
+    assert fl.sum() > 500
+    np.testing.assert_allclose(div[fl], 0.0, atol=1e-9)
+    nrm, x = s.ppe.div.nrm.to_numpy(), s.particles.x[s.n_fluid:]
+    r = np.hypot(x[:, 0] - 0.1, x[:, 1] - 0.1)
+    side = (x[:, 2] > 0.1) & (x[:, 2] < 0.3)                     # the curved wall, away from the floor
+    assert side.sum() > 100 and np.abs(nrm[side]).max() == 0.0   # no staircase normal there
+    floor = (x[:, 2] < 0) & (r < 0.04)                           # the flat floor, away from the curved wall
+    assert floor.sum() > 5
+    fn = nrm[floor & (np.abs(nrm).sum(axis=1) > 0)]
+    np.testing.assert_allclose(fn, np.broadcast_to([0.0, 0.0, 1.0], fn.shape), atol=1e-9)
+    assert (np.abs(nrm[floor]).sum(axis=1) > 0).sum() >= floor.sum() // 2   # the floor keeps its normals
+    # with the staircase normals (the bug): a divergence where the fluid slides along the curved wall
+    monkeypatch.setattr(MPSSolver, "_staircase", lambda self, case: None)
+    _, bad = rotating(MPSSolver)
+    assert np.abs(bad[fl]).max() > 1e-2
