@@ -20,7 +20,8 @@ On an inclined (or curved) mesh face the lattice's normal is a staircase's, not 
 true wall has a velocity along that normal, and projecting on it biases the source.  Solid particles within the
 wall and ghost band of an inclined mesh triangle (its bounding box, solver._staircase) get no normal: their pairs
 are as eq. (5).  Measured on the spinning cylinder (3-D, l0 = 10 mm, docs/validation/): with the staircase normals
-the floor and wall probes read +1.3 / +2.4 % of rho g H high against +0.8 / +1.6 % with eq. (5).
+P_mid and P_wall read +1.3 / +2.4 % of rho g H high against +0.8 / +1.6 % with eq. (5) everywhere, and +1.1 / +1.6 %
+with this mask.
 """
 import numpy as np
 import taichi as ti

@@ -124,7 +124,8 @@ class MPSSolver:
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
                                   if pc in ("multigrid", "additive") else None,
                                   wall_rows=case.wall_rows, wall_divergence=case.wall_divergence,
-                                  n_fluid=self.n_fluid, staircase=self._staircase(case))
+                                  n_fluid=self.n_fluid,
+                                  staircase=self._staircase(case) if case.wall_divergence == "normal" else None)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
