@@ -29,6 +29,21 @@ bench_new_old() {
       --steps $2 --warmup $3 --out $1/bench-l0_0.01-$code-$(date +%s) 2>&1 | grep -v "^\[Taichi\]")
   done
 }
+# the paper's 3-D dam break at l0 = 0.01 m to t = 1.4 s with today's defaults and the wall sensors, cut at $1 seconds
+# (a cut-off run keeps its probes), then 3-D still water at l0 = 12.5 mm (parts s4a and s5)
+paper3d_sensors_and_still3d() {
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  local d=/tmp/runs/dambreak3d-sensors-0.01-default
+  timeout $1 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
+  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
+    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
+  d=/tmp/runs/hydrostatic3d-0.0125
+  timeout 60 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 --out $d --quiet \
+    2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125.txt"
+  mkdir -p "$out/hydrostatic3d-0.0125"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125/" 2>/dev/null
+}
+
 case $part in
 runs)
   python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
@@ -208,29 +223,11 @@ s4a)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the V-cycle an
     timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
        --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
   done
-  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  d=/tmp/runs/dambreak3d-sensors-0.01-default
-  timeout ${S4_RUN_S:-210} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 --set numerics.wall_divergence=normal --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
-  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
-    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
-  d=/tmp/runs/hydrostatic3d-0.0125
-  timeout 60 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 --out $d --quiet \
-    2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125.txt"
-  mkdir -p "$out/hydrostatic3d-0.0125"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125/" 2>/dev/null
+  paper3d_sensors_and_still3d ${S4_RUN_S:-210}
   ;;
 s5)  # (~6.5 min) 2026-12-17, for a budget near 600 s: the CUDA test; the paper's 3-D dam break at l0 = 0.01 m with
      # today's defaults and the wall sensors (cut at S5_RUN_S; a cut-off run keeps its probes); 3-D still water at 12.5 mm
   timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  d=/tmp/runs/dambreak3d-sensors-0.01-default
-  timeout ${S5_RUN_S:-200} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
-  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
-    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
-  d=/tmp/runs/hydrostatic3d-0.0125
-  timeout 60 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 --out $d --quiet \
-    2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125.txt"
-  mkdir -p "$out/hydrostatic3d-0.0125"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125/" 2>/dev/null
+  paper3d_sensors_and_still3d ${S5_RUN_S:-200}
   ;;
 esac
