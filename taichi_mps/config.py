@@ -15,6 +15,7 @@ import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field, asdict
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -337,7 +338,7 @@ class Case:
         u = math.sqrt(2.0 * max(self.gravity, 1e-12) * max(h, self.l0))
         for b in self.fluid:
             if b.moving():
-                lo, hi = _embed3(b.lo, self.dim), _embed3(b.hi, self.dim)
+                lo, hi = embed3(b.lo, self.dim), embed3(b.hi, self.dim)
                 c = b.center
                 reach = math.sqrt(sum(max(abs(lo[a] - c[a]), abs(hi[a] - c[a])) ** 2 for a in range(3)))
                 u = max(u, math.sqrt(sum(v * v for v in b.velocity))
@@ -488,7 +489,7 @@ def _obstacle(where: str, table: Any, dim: int):
                         tuple(float(v) for v in V.max(axis=0)))
 
 
-def _embed3(v: tuple[float, ...], dim: int) -> tuple[float, ...]:
+def embed3(v: tuple[float, ...], dim: int) -> tuple[float, ...]:
     """(x, z) of a 2-D case -> (x, 0, z); 3-D unchanged."""
     return tuple(v) if dim == 3 else (v[0], 0.0, v[1])
 
@@ -506,8 +507,11 @@ def _overlap(a: Box, b: Box) -> bool:
     return all(a.lo[k] < b.hi[k] and b.lo[k] < a.hi[k] for k in range(len(a.lo)))
 
 
-def _inclined_boxes(meshes):
-    """Bounding boxes (lo (n, 3), hi (n, 3)) of the mesh triangles that are not normal to an axis, over all meshes."""
+@lru_cache(maxsize=8)
+def _inclined_boxes(meshes: tuple):
+    """Bounding boxes (lo (n, 3), hi (n, 3)) of the mesh triangles that are not normal to an axis, over all meshes
+    (MeshObstacle each).  Cached: the case's probes (resolve) and the solver's divergence read the same boxes, and
+    the files once; the arrays are read-only."""
     import numpy as np
 
     los, his = [np.zeros((0, 3))], [np.zeros((0, 3))]
@@ -521,12 +525,15 @@ def _inclined_boxes(meshes):
         tilted = np.abs(n).max(axis=1) < 1.0 - 1e-6
         los.append(T[tilted].min(axis=1))
         his.append(T[tilted].max(axis=1))
-    return np.concatenate(los), np.concatenate(his)
+    lo, hi = np.concatenate(los), np.concatenate(his)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
 
 
 def inclined_mesh_boxes(case) -> tuple:
     """``_inclined_boxes`` over a resolved case's meshes (mesh walls and mesh obstacles)."""
-    return _inclined_boxes(list(case.walls) + [o for o in case.obstacles if isinstance(o, MeshObstacle)])
+    return _inclined_boxes(tuple(case.walls) + tuple(o for o in case.obstacles if isinstance(o, MeshObstacle)))
 
 
 def near_inclined_faces(X, boxes, reach: float):
@@ -687,7 +694,7 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
             kw["fit"] = t["fit"]
             if t["fit"] == "auto":
                 if inclined is None:         # read the meshes once, for the first probe that needs them
-                    inclined = _inclined_boxes(list(walls) + [o for o in obstacles if isinstance(o, MeshObstacle)])
+                    inclined = _inclined_boxes(tuple(walls) + tuple(o for o in obstacles if isinstance(o, MeshObstacle)))
                 kw["fit"] = "linear" if _near_inclined_face(pos, inclined, 3.0 * nu["l0"]) else "mean"
             if t["diameter"] > 0:
                 faces = [a for a in range(dim) if min(abs(pos[a]), abs(pos[a] - tank[a])) <= tol]

@@ -30,6 +30,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from .config import embed3
 from .geometry import FLUID
 from .operators import weight
 from .reduce import PartialSums, decode_max, max_nonneg
@@ -187,14 +188,11 @@ class ProbeSet:
     def _gauge_line(self, position):
         """A wave gauge's foot on the (moving) floor and the tank's up direction, both [x, y, z]."""
         m, t = self.solver.motion, self.solver.t
-        ref = np.array(list(position) + [0.0])     # (x[, y]) on the floor, in the tank's frame
+        foot = np.array(list(position) + [0.0])    # (x[, y]) on the floor, in the tank's frame
         up = np.array([0.0, 0.0, 1.0])
-        if m is None:                     # (x, z) -> (x, 0, z) in 2-D; a case without motion never imports it
-            foot = ref if self.dim == 3 else np.array([ref[0], 0.0, ref[1]])
-        else:
-            from .motion import embed
-            foot, up = embed(m.transform(ref, t), self.dim), m.pose(t).R @ up
-        return [float(v) for v in foot], [float(v) for v in up]
+        if m is not None:
+            foot, up = m.transform(foot, t), m.pose(t).R @ up
+        return [float(v) for v in embed3(foot, self.dim)], [float(v) for v in up]
 
     @ti.func
     def _fluid_nb(self, i, j, xij, r):

@@ -23,7 +23,7 @@ import numpy as np
 import taichi as ti
 
 from .arch import check_running
-from .config import Case, MeshObstacle, inclined_mesh_boxes, near_inclined_faces
+from .config import Case, inclined_mesh_boxes, near_inclined_faces
 from .geometry import FLUID, GHOST, WALL, build_particles
 from .grid import NeighbourGrid
 from .lattice import lattice_constants
@@ -165,10 +165,8 @@ class MPSSolver:
     def _staircase(self, case):
         """Solid particles (ids n_fluid..N-1) within the wall and ghost band of an inclined mesh triangle: their
         lattice normal is a staircase's, not the wall's (numerics.wall_divergence = "normal" takes eq. 5 for them).
-        None without meshes (a case without meshes never imports the mesh module)."""
-        if self.dim != 3 or not (case.walls or any(isinstance(o, MeshObstacle) for o in case.obstacles)):
-            return None
-        boxes = inclined_mesh_boxes(case)
+        None without inclined mesh triangles (a case without meshes never imports the mesh module)."""
+        boxes = inclined_mesh_boxes(case) if self.dim == 3 else ((),)
         if not len(boxes[0]):
             return None
         reach = (case.ghost_layers + 1.5) * case.l0
