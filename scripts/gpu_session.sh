@@ -230,4 +230,18 @@ s5)  # (~6.5 min) 2026-12-17, for a budget near 600 s: the CUDA test; the paper'
   timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   paper3d_sensors_and_still3d ${S5_RUN_S:-200}
   ;;
+s6)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the default preconditioner and with Jacobi, then
+     # SPH_Taichi's WCSPH on the same tank and card (issue #16's side-by-side; .peer/ carried, see
+     # ../shared/peers/sph_taichi/README.md); the paper's 3-D dam break with the wall sensors (cut at S6_RUN_S); 3-D still water
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  for pc in auto jacobi; do
+    timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
+       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
+  done
+  if [ -f .peer/bench.py ]; then
+    (cd .peer && timeout 100 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
+      --time-limit 50 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
+  fi
+  paper3d_sensors_and_still3d ${S6_RUN_S:-180}
+  ;;
 esac

@@ -15,6 +15,8 @@ Metrics by case (``metrics_for_run``):
 * every pressure probe with ``expected`` (still water): mean over the last third of the run and its relative error.
 * a moving tank (sloshing): peaks of each pressure probe after the motion starts: mean period between major impacts
   against the excitation period 2 pi / omega, and the fraction of impacts with a double peak ("church roof").
+* the rolling tank (``reference = "spheric10_rolling_tank"``): sensor S1's impacts against the experiment's first
+  four (time, and peak against the mean +- SD of 100 repetitions).
 * every run: fluid-volume drift, and max of (kinetic + potential energy) / its initial value.
 """
 import json
@@ -236,38 +238,47 @@ def sloshing_metrics(t, p, omega, start=0.0) -> dict:
     return out
 
 
-def spheric10_peaks():
-    """Sensor 1's impact peak in SPHERIC benchmark 10 (water, 62 mm tank): (mean, SD) in Pa over 100 runs."""
+SPHERIC10_PERIOD = 1.6368   # s: the measured roll history's period (mean spacing of its zero crossings after 1 s)
+
+
+def spheric10_impacts_reference() -> list[dict]:
+    """Sensor 1's first four impacts in SPHERIC benchmark 10 (water, 62 mm tank, lateral impact): the time and peak
+    of each in the benchmark's supplied run, and the mean and SD of its peak over 100 repetitions (PROVENANCE)."""
     import csv
     with open(DATA / SPHERIC10 / "spheric10_sensor1_peaks.csv") as f:
-        row = next(csv.DictReader(f))
-    return float(row["mean_pa"]), float(row["sd_pa"])
+        return [{k: (float(v) if k not in ("source",) else v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def rolling_tank_metrics(t, p, omega, start=0.0, impact_pa=0.0) -> dict:
-    """The impact peak of each excitation period at a lateral-wall sensor (the largest sample of the period, the first
-    half period left out) against SPHERIC 10's 3,710 +- 732 Pa, and when in the period it comes.  A period whose
-    peak stays below ``impact_pa`` (the filling's rho g h: water rising past the sensor, not a wave breaking on it)
-    has no impact and is left out."""
-    T = 2 * math.pi / omega
+def spheric10_series():
+    """The supplied run's sensor-1 pressure record: (t in s, p in Pa)."""
+    return _curve(SPHERIC10, "spheric10_lateral_water_1x_sensor1.csv", delimiter=",", skiprows=1)
+
+
+def rolling_tank_metrics(t, p, impact_pa=0.0, period=SPHERIC10_PERIOD) -> dict:
+    """Each of the experiment's impacts at sensor 1 against this run's: in a window of one period centred on the
+    experiment's impact time, the run's largest sample is its impact (none if it stays below ``impact_pa``, the
+    filling's rho g h: water rising past the sensor, not a wave breaking on it).  Its time against the experiment's
+    (error in s, relative to the time as the issue states its goal, and as a fraction of the period) and its peak
+    against the mean +- SD of the 100 repetitions.  Only impacts whose whole window was run are compared."""
     t, p = np.asarray(t), np.asarray(p)
-    mean, sd = spheric10_peaks()
-    peaks, times = [], []
-    k = 0
-    while start + (k + 1.3) * T <= t[-1] + 1e-9:      # a period window of which at least 0.8 T was run
-        m = (t >= start + (k + 0.5) * T) & (t < start + (k + 1.5) * T)
-        if m.any():
-            i = int(np.argmax(p[m]))
-            if p[m][i] >= impact_pa:
-                peaks.append(float(p[m][i]))
-                times.append(float(t[m][i]))
-        k += 1
-    out = {"exp_mean_pa": mean, "exp_sd_pa": sd, "peaks_pa": peaks, "peak_times_s": times}
-    if peaks:
-        out["peak_mean_pa"] = float(np.mean(peaks))
-        out["peaks_within_1sd"] = int(sum(abs(x - mean) <= sd for x in peaks))
-        out["peaks_within_2sd"] = int(sum(abs(x - mean) <= 2 * sd for x in peaks))
-        out["peak_phase"] = [float(((x - start) / T) % 1.0) for x in times]   # fraction of the period
+    out = {"impacts": [], "period_s": period}
+    for ref in spheric10_impacts_reference():
+        te = ref["exp_time_s"]
+        if t[-1] < te + 0.5 * period - 1e-9:
+            break
+        m = (t >= te - 0.5 * period) & (t < te + 0.5 * period)
+        i = int(np.argmax(p[m]))
+        pk, tk = float(p[m][i]), float(t[m][i])
+        row = {"impact": int(ref["impact"]), "exp_time_s": te, "exp_mean_pa": ref["mean_pa"], "exp_sd_pa": ref["sd_pa"],
+               "exp_run_peak_pa": ref["run_peak_pa"], "peak_pa": pk, "impacted": pk >= impact_pa}
+        if row["impacted"]:
+            row.update(time_s=tk, time_error_s=tk - te, time_rel_error=(tk - te) / te,
+                       time_error_periods=(tk - te) / period, peak_z=(pk - ref["mean_pa"]) / ref["sd_pa"])
+        out["impacts"].append(row)
+    hit = [r for r in out["impacts"] if r["impacted"]]
+    out["compared"] = len(out["impacts"])
+    out["times_within_5pct"] = sum(abs(r["time_rel_error"]) <= 0.05 for r in hit)
+    out["peaks_within_2sd"] = sum(abs(r["peak_z"]) <= 2 for r in hit)
     return out
 
 
@@ -306,10 +317,9 @@ def metrics_for(case, probes: dict) -> dict:
         for n, pr in names.items():
             if pr.kind == "pressure":
                 out[f"{n}_sloshing"] = sloshing_metrics(t, probes[n], case.motion.omega, case.motion.start)
-                if case.reference == SPHERIC10:
-                    h = max(b.hi[-1] for b in case.fluid)
-                    out[f"{n}_vs_spheric10"] = rolling_tank_metrics(t, probes[n], case.motion.omega, case.motion.start,
-                                                                    impact_pa=case.density * case.gravity * h)
+    if case.reference == SPHERIC10 and "S1" in probes:
+        h = max(b.hi[-1] for b in case.fluid)
+        out["S1_vs_spheric10"] = rolling_tank_metrics(t, probes["S1"], impact_pa=case.density * case.gravity * h)
     out["global"] = global_metrics(probes)
     return out
 

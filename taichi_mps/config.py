@@ -153,7 +153,10 @@ MOTION_SCHEMA = {
     "ramp": {"type": ("str", None, None), "axis": (("x", "y", "z"), "x", None),
              "acceleration": ("float", None, None), "ramp": ("float", 1.0, _POS), "start": ("float", 0.0, _NONNEG)},
     # displacement rows and/or orientation rows (rotation: degrees about axis through center), one per time
-    "table": {"type": ("str", None, None), "times": ("list", None, None), "displacement": ("list", [], None),
+    # or the rows in a CSV file (path relative to the case file): a header naming its columns, "time" and any of
+    # "dx", "dy", "dz" (m) and "rotation" (degrees), e.g. a measured roll history
+    "table": {"type": ("str", None, None), "times": ("list", [], None), "displacement": ("list", [], None),
+              "file": ("str", "", None),
               "rotation": ("list", [], None), "axis": (("x", "y", "z"), "y", None),
               "center": ("vec3", [0.0, 0.0, 0.0], None)},
     # theta(t) = rate (t - start) + amplitude [sin(omega (t - start) + phase) - sin(phase)] about axis through
@@ -799,6 +802,10 @@ def _motion(raw, dim):
             return Ramp(dim, axis=axis, acceleration_=t["acceleration"], ramp=t["ramp"], start=t["start"])
         return Sinusoid(dim, axis=axis, amplitude=t["amplitude"], omega=t["omega"], phase=t["phase"],
                         start=t["start"])
+    if t["file"]:
+        if t["times"] or t["displacement"] or t["rotation"]:
+            raise CaseError("motion: give the table's rows either in file or as times/displacement/rotation, not both")
+        t.update(_motion_file(t["file"]))
     times = [_check_value(f"motion.times[{k}]", v, "float", None) for k, v in enumerate(t["times"])]
     if not t["displacement"] and not t["rotation"]:
         raise CaseError("motion: a table needs displacement rows, rotation rows (degrees) or both, one per time")
@@ -815,6 +822,47 @@ def _motion(raw, dim):
         raise CaseError(f"motion.axis: a 2-D tank (the x-z plane) turns about y, not {t['axis']}")
     return Table(dim, times=tuple(times), table=tuple(rows), angles=tuple(angles), axis=axis,
                  center=tuple(float(v) for v in t["center"]))
+
+
+MOTION_FILE_COLUMNS = ("time", "dx", "dy", "dz", "rotation")
+
+
+def _motion_file(path) -> dict:
+    """A motion table's rows from a CSV file: {"times", "displacement", "rotation"} as the inline keys take them."""
+    import numpy as np
+    p = Path(path)
+    if not p.is_file():
+        raise CaseError(f"motion.file: {path} does not exist (a path relative to the case file)")
+    try:
+        with open(p) as f:
+            header = [c.strip() for c in f.readline().split(",")]
+            bad = [c for c in header if c not in MOTION_FILE_COLUMNS]
+            if "time" not in header or bad or len(set(header)) != len(header):
+                raise CaseError(f"motion.file: {p.name}: the header must name a 'time' column and any of "
+                                f"{', '.join(MOTION_FILE_COLUMNS[1:])}, each once (got {','.join(header)})")
+            rows = []
+            for k, line in enumerate(f, start=2):
+                if not line.strip():
+                    continue
+                vals = line.split(",")
+                if len(vals) != len(header):
+                    raise CaseError(f"motion.file: {p.name} line {k}: {len(vals)} values, expected {len(header)}")
+                rows.append([float(v) for v in vals])
+    except ValueError as e:
+        raise CaseError(f"motion.file: {p.name}: not a number ({e})") from None
+    if not rows:
+        raise CaseError(f"motion.file: {p.name} has no rows")
+    a = np.asarray(rows, float)
+    if not np.all(np.isfinite(a)):
+        raise CaseError(f"motion.file: {p.name} holds a value that is not finite")
+    col = {c: a[:, k] for k, c in enumerate(header)}
+    out = {"times": col["time"].tolist(), "displacement": [], "rotation": []}
+    if any(c in col for c in ("dx", "dy", "dz")):
+        z = np.zeros(len(a))
+        out["displacement"] = np.stack([col.get(c, z) for c in ("dx", "dy", "dz")], 1).tolist()
+    if "rotation" in col:
+        out["rotation"] = col["rotation"].tolist()
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -889,18 +937,24 @@ def load_raw(name_or_path: str) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{p}: not valid TOML ({e})") from None
     raw.setdefault("name", p.stem)
-    _mesh_paths_absolute(raw, p.resolve().parent)
+    _paths_absolute(raw, p.resolve().parent)
     return raw
 
 
-def _mesh_paths_absolute(raw: dict, base: Path):
-    """A mesh file named relative to its case file, as an absolute path (in [geometry] and the [dimN] tables)."""
+def _paths_absolute(raw: dict, base: Path):
+    """A mesh or motion file named relative to its case file, as an absolute path (in [geometry], [motion] and the
+    [dimN] tables)."""
     for table in [raw] + [raw.get(k) for k in ("dim2", "dim3")]:
-        geo = (table or {}).get("geometry") if isinstance(table, dict) else None
+        if not isinstance(table, dict):
+            continue
+        geo = table.get("geometry")
         obs = [e for key in ("obstacles", "walls") for e in ((geo or {}).get(key) or [])] if isinstance(geo, dict) else []
         for ob in obs:
             if isinstance(ob, dict) and isinstance(ob.get("mesh"), str) and not Path(ob["mesh"]).is_absolute():
                 ob["mesh"] = str(base / ob["mesh"])
+        mo = table.get("motion")
+        if isinstance(mo, dict) and isinstance(mo.get("file"), str) and mo["file"] and not Path(mo["file"]).is_absolute():
+            mo["file"] = str(base / mo["file"])
 
 
 def load_case(name_or_path: str, dim: int | None = None, overrides=()) -> Case:

@@ -150,19 +150,29 @@ class Ramp(_Kinematics):
 
 def _clamped_spline_m(t, y):
     """Second derivatives at the knots of the cubic spline through (t, y) (y: (n,) or (n, k)) whose slope is 0 at
-    both ends: the tank starts from rest and comes to rest at the last row."""
+    both ends: the tank starts from rest and comes to rest at the last row.  The system is tridiagonal (solved by
+    the Thomas algorithm: a measured motion of thousands of rows costs O(n))."""
     n = len(t)
     h = np.diff(t)
-    A = np.zeros((n, n))
+    lo, di, up = np.zeros(n), np.zeros(n), np.zeros(n)
     rhs = np.zeros((n,) + y.shape[1:])
-    A[0, 0], A[0, 1] = 2 * h[0], h[0]
+    di[0], up[0] = 2 * h[0], h[0]
     rhs[0] = 6 * (y[1] - y[0]) / h[0]
-    A[-1, -2], A[-1, -1] = h[-1], 2 * h[-1]
+    lo[-1], di[-1] = h[-1], 2 * h[-1]
     rhs[-1] = -6 * (y[-1] - y[-2]) / h[-1]
-    for i in range(1, n - 1):
-        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2 * (h[i - 1] + h[i]), h[i]
-        rhs[i] = 6 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
-    return np.linalg.solve(A, rhs)
+    lo[1:-1], di[1:-1], up[1:-1] = h[:-1], 2 * (h[:-1] + h[1:]), h[1:]
+    rhs[1:-1] = 6 * ((y[2:] - y[1:-1]) / h[1:].reshape((-1,) + (1,) * (y.ndim - 1))
+                     - (y[1:-1] - y[:-2]) / h[:-1].reshape((-1,) + (1,) * (y.ndim - 1)))
+    c, d = np.zeros(n), rhs.copy()          # forward sweep
+    c[0] = up[0] / di[0]
+    d[0] = d[0] / di[0]
+    for i in range(1, n):
+        den = di[i] - lo[i] * c[i - 1]
+        c[i] = up[i] / den
+        d[i] = (d[i] - lo[i] * d[i - 1]) / den
+    for i in range(n - 2, -1, -1):          # back substitution
+        d[i] = d[i] - c[i] * d[i + 1]
+    return d
 
 
 @dataclass(frozen=True)
@@ -206,7 +216,7 @@ class Table(_Kinematics):
             return super().bounds(lo, hi, t_end)
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         corners = _box_corners(lo, hi, self.dim)
-        ts = np.linspace(self.times[0], self.times[-1], 100 * len(self.times))
+        ts = np.linspace(self.times[0], self.times[-1], min(100 * len(self.times), 20000))
         pts = np.concatenate([self.transform(corners, t) for t in ts])
         pad = 0.02 * (hi - lo)           # the spline between the samples
         return np.minimum(lo, pts.min(axis=0) - pad), np.maximum(hi, pts.max(axis=0) + pad)
@@ -229,7 +239,7 @@ class Table(_Kinematics):
 
     def extent(self, t_end=None):
         """Largest |displacement| per axis (the spline sampled finely between the rows)."""
-        ts = np.linspace(self.times[0], self.times[-1], 50 * len(self.times))
+        ts = np.linspace(self.times[0], self.times[-1], min(50 * len(self.times), 20000))
         return np.max(np.abs([self._at(t, 0) for t in ts]), axis=0)
 
 

@@ -12,7 +12,8 @@ from .geometry import KIND_NAMES
 
 
 def write_case(run_dir: Path, raw: dict):
-    """case.toml, with a copy of every mesh file it names in ``meshes/`` beside it (the run folder reruns alone)."""
+    """case.toml, with a copy of every mesh file it names in ``meshes/`` and of its motion file in ``motions/``
+    beside it (the run folder reruns alone)."""
     import copy
     import shutil
     raw = copy.deepcopy(raw)
@@ -27,6 +28,14 @@ def write_case(run_dir: Path, raw: dict):
             if src.resolve() != dst.resolve():
                 shutil.copyfile(src, dst)
             ob["mesh"] = f"meshes/{src.name}"
+    mo = raw.get("motion")
+    if isinstance(mo, dict) and isinstance(mo.get("file"), str) and Path(mo["file"]).is_absolute():
+        src = Path(mo["file"])
+        (run_dir / "motions").mkdir(exist_ok=True)
+        dst = run_dir / "motions" / src.name
+        if src.resolve() != dst.resolve():
+            shutil.copyfile(src, dst)
+        mo["file"] = f"motions/{src.name}"
     (run_dir / "case.toml").write_text(dump_toml(raw))
 
 

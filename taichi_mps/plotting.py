@@ -97,6 +97,31 @@ def plot_run(run_dir: Path, metrics: dict | None = None) -> list[Path]:
         fig.tight_layout()
         paths.append(_save(fig, out / "front_vs_martin_moyce.png", plt))
 
+    # 3b. the rolling tank's sensor 1 against SPHERIC 10's supplied run
+    if "S1_vs_spheric10" in metrics:
+        m = metrics["S1_vs_spheric10"]
+        te, pe = an.spheric10_series()
+        fig, ax = plt.subplots(figsize=(9, 4.2))
+        ax.plot(te, pe, color="k", lw=0.7, label="experiment (supplied run)")
+        ax.plot(t, probes["S1"], lw=0.8, color="tab:blue", alpha=0.85, label="this run")
+        for r in m["impacts"]:
+            lo, hi = r["exp_mean_pa"] - 2 * r["exp_sd_pa"], r["exp_mean_pa"] + 2 * r["exp_sd_pa"]
+            ax.errorbar([r["exp_time_s"]], [r["exp_mean_pa"]], yerr=[[r["exp_mean_pa"] - lo], [hi - r["exp_mean_pa"]]],
+                        fmt="s", color="tab:red", ms=4, capsize=3,
+                        label="experiment, mean +- 2 SD of 100 runs" if r["impact"] == 1 else None)
+            if r["impacted"]:
+                ax.plot([r["time_s"]], [r["peak_pa"]], "v", color="tab:blue", ms=6)
+        ax.set_xlim(0, float(t[-1]))
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("S1 pressure (Pa)")
+        errs = ", ".join(f"{100 * r['time_rel_error']:+.1f} %" for r in m["impacts"] if r["impacted"])
+        ax.set_title(f"S1 (left wall, z = 0.093 m): {title}\nimpact times against the experiment's: {errs or 'none'}",
+                     fontsize=9)
+        ax.legend(fontsize=8, loc="upper left")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        paths.append(_save(fig, out / "S1_vs_spheric10.png", plt))
+
     # 4. global diagnostics (and the PPE per step)
     diag = [k for k in ("kinetic_energy", "potential_energy", "fluid_volume", "surface_particles",
                         "excluded_particles") if k in probes]

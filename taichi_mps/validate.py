@@ -112,15 +112,24 @@ def _sloshing(m, p):
 
 
 def _rolling(m, p):
-    """SPHERIC 10: sensor 1's impacts once a period, and their peaks against the experiment's 3,710 +- 732 Pa."""
-    s, r = m.get("S1_sloshing", {}), m.get("S1_vs_spheric10", {})
-    per = s.get("impact_period_rel_error", math.nan)
-    peaks = r.get("peaks_pa", [])
-    inside = r.get("peaks_within_2sd", 0)
-    return [("S1 impact period against the excitation's", _pct(per), "within 5 %", _within(per, 0.05)),
-            ("S1 impact peak of each period (Pa) against 3,710 +- 732 (mean +- SD of 100 runs)",
-             ", ".join(f"{x:.0f}" for x in peaks) or "none", "each within 2 SD",
-             bool(peaks) and inside == len(peaks))] + _volume(m)
+    """SPHERIC 10: sensor 1's first three impacts against the experiment's (the same run's times; the peaks against
+    the mean +- SD of its 100 repetitions)."""
+    r = m.get("S1_vs_spheric10", {})
+    out = []
+    for k in range(3):
+        imp = r.get("impacts", [])[k] if k < len(r.get("impacts", [])) else None
+        if imp is None or not imp["impacted"]:
+            got = "not run" if imp is None else f"no impact (peak {imp['peak_pa']:.0f} Pa)"
+            out.append((f"S1 impact {k + 1}: time against the experiment's", got, "within 5 %", False))
+            out.append((f"S1 impact {k + 1}: peak (Pa) against the experiment's", got, "within 2 SD", False))
+            continue
+        out.append((f"S1 impact {k + 1}: time against the experiment's {imp['exp_time_s']:.3f} s",
+                    f"{imp['time_s']:.3f} s ({_pct(imp['time_rel_error'])}, {imp['time_error_periods']:+.3f} T)",
+                    "within 5 %", _within(imp["time_rel_error"], 0.05)))
+        out.append((f"S1 impact {k + 1}: peak (Pa) against {imp['exp_mean_pa']:.0f} +- {imp['exp_sd_pa']:.0f} "
+                    f"(mean +- SD of 100 runs)", f"{imp['peak_pa']:.0f} ({imp['peak_z']:+.1f} SD)", "within 2 SD",
+                    abs(imp["peak_z"]) <= 2))
+    return out + _volume(m)
 
 
 def _spinning(m, p):
@@ -155,7 +164,7 @@ check(name="sloshing-2d-static", case="sloshing", dim=2,
 check(name="sloshing-2d-surge", case="sloshing", dim=2, overrides={"numerics.t_end": 4.8}, goals=_sloshing,
       tiers=("full",), what="sloshing under surge, l0 = 8 mm, 4.8 s (the third impact, at 4.5 s, whole)")
 check(name="rolling-tank-2d", case="rolling_tank", dim=2, overrides={}, goals=_rolling, tiers=("full",),
-      what="rolling tank (SPHERIC 10, lateral water), l0 = 4 mm, 7.2 s")
+      what="rolling tank (SPHERIC 10, lateral water, the experiment's roll history), l0 = 4 mm, 6.6 s")
 check(name="spinning-cylinder-3d", case="spinning_cylinder", dim=3, overrides={}, goals=_spinning,
       tiers=("full",), what="open cylindrical tank (a mesh) turning at 8 rad/s, water in solid rotation, l0 = 10 mm")
 check(name="dambreak-3d-0.01", case="dambreak", dim=3,

@@ -85,25 +85,33 @@ def test_sloshing_metric_on_a_church_roof_signal():
     assert an.sloshing_metrics(t, q, omega)["double_peak_fraction"] == 0.0
 
 
-def test_rolling_tank_metric_counts_impacts_not_the_rising_water():
-    """SPHERIC 10's metric: one peak per period (the first half period left out), periods whose peak stays below the
-    filling's rho g h left out (water rising past the sensor), each against the experiment's 3,710 +- 732 Pa."""
-    omega = 3.8559
-    T = 2 * math.pi / omega
-    t = np.arange(0, 4.6 * T, 0.0005)
-    p = 500 * np.exp(-((t - 0.9 * T) / 0.1) ** 2)                        # period 1: the water rises, no impact
-    for k, peak in ((2, 3500.0), (3, 5000.0), (4, 9000.0)):
-        p += peak * np.exp(-((t - (k - 0.1) * T) / 0.004) ** 2) + 700 * ((t > (k - 0.1) * T) & (t < (k + 0.2) * T))
-    m = an.rolling_tank_metrics(t, p, omega, impact_pa=912.0)
-    mean, sd = an.spheric10_peaks()
-    assert (mean, sd) == (3710.0, 732.0)
-    np.testing.assert_allclose(m["peaks_pa"], [3500 + 700, 5000 + 700, 9000 + 700], rtol=0.02)   # sampled peaks
-    np.testing.assert_allclose(m["peak_phase"], [0.9, 0.9, 0.9], atol=1e-3)
-    assert m["peaks_within_1sd"] == 1 and m["peaks_within_2sd"] == 1
-    assert len(an.rolling_tank_metrics(t, p, omega)["peaks_pa"]) == 4           # no threshold: the rise counts
-
-
 def test_pareto_front():
     from taichi_mps.study import pareto
     pts = [(1.0, 0.3), (2.0, 0.2), (3.0, 0.25), (4.0, 0.1), (5.0, 0.1), (float("nan"), 0.0)]
     assert pareto(pts) == [0, 1, 3]
+
+
+def test_rolling_tank_metric_pairs_each_impact_with_the_experiments():
+    """SPHERIC 10's metric: in a window of one period around each of the experiment's impact times, the run's
+    largest sample is its impact, unless it stays below the filling's rho g h (water rising past the sensor); its
+    time against the experiment's and its peak against the mean +- SD of 100 runs.  Impacts whose window was not
+    run are not compared.  Guards the pairing (a late impact must count as late, not as the next one)."""
+    ref = an.spheric10_impacts_reference()
+    assert [r["impact"] for r in ref] == [1, 2, 3, 4]
+    assert (ref[0]["mean_pa"], ref[0]["sd_pa"]) == (3710.0, 732.0)
+    T = an.SPHERIC10_PERIOD
+    t = np.arange(0.0, 6.6, 0.0005)
+    p = 300 * (np.sin(2 * math.pi * t / T) > 0)                         # the water rising and falling past S1
+    shifts, peaks = (0.05, -0.30, 0.0), (3200.0, 9000.0, 500.0)
+    for r, dt, pk in zip(ref, shifts, peaks):
+        p = p + pk * np.exp(-((t - r["exp_time_s"] - dt) / 0.003) ** 2)
+    m = an.rolling_tank_metrics(t, p, impact_pa=912.0)
+    assert m["compared"] == 3                                            # impact 4's window (to 8.1 s) was not run
+    i1, i2, i3 = m["impacts"]
+    assert i1["time_error_s"] == pytest.approx(0.05, abs=1e-3) and abs(i1["peak_z"]) < 1
+    assert i2["time_error_s"] == pytest.approx(-0.30, abs=1e-3)
+    assert i2["time_rel_error"] == pytest.approx(-0.30 / 4.0668, rel=1e-2) and i2["peak_z"] > 2
+    assert not i3["impacted"]                                            # 500 + 300 Pa stays a rise, not an impact
+    assert m["times_within_5pct"] == 1 and m["peaks_within_2sd"] == 1
+    te, pe = an.spheric10_series()
+    assert pe[(te > 2.2) & (te < 2.6)].max() == pytest.approx(ref[0]["run_peak_pa"], abs=1.0)

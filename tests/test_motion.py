@@ -317,3 +317,109 @@ def test_fluid_block_starts_with_its_velocity(ti32):
     r = x[b] - [0.8, 0.2]
     np.testing.assert_allclose(v[b], 2.0 * np.stack([r[:, 1], -r[:, 0]], axis=1), atol=1e-6)
     assert np.all(v[k != FLUID] == 0)
+
+
+_FILE_CASE = """
+[geometry]
+tank = [1.0, 0.1, 0.6]
+[[geometry.fluid]]
+min = [0.0, 0.0, 0.0]
+max = [1.0, 0.1, 0.1]
+[numerics]
+l0 = 0.05
+t_end = 0.01
+[motion]
+type = "table"
+file = "{file}"
+axis = "y"
+center = [0.5, 0.05, 0.0]
+"""
+
+
+def _file_case(tmp_path, text, name="roll.csv", file=None):
+    (tmp_path / "motions").mkdir(exist_ok=True)
+    (tmp_path / "motions" / name).write_text(text)
+    case = tmp_path / "case.toml"
+    case.write_text(_FILE_CASE.format(file=file or f"motions/{name}"))
+    return case
+
+
+def test_motion_file_gives_the_inline_table(tmp_path):
+    """A [motion] table read from a CSV file (path relative to the case file) is the table its rows give inline:
+    same times, displacement and angles, so the same kinematics.  Guards the column mapping (dx/dz in 2-D, degrees
+    to radians) of the measured roll history the rolling tank follows."""
+    rows = [(0.0, 0.0, 0.0, 0.0), (0.5, 0.01, -0.002, 2.0), (1.0, 0.0, 0.003, -3.0), (1.5, 0.0, 0.0, 0.0)]
+    path = _file_case(tmp_path, "time,dx,dz,rotation\n" + "".join(f"{t},{x},{z},{a}\n" for t, x, z, a in rows))
+    m = load_case(str(path)).motion
+    inline = Table(2, times=tuple(r[0] for r in rows), table=tuple((r[1], r[2]) for r in rows),
+                   angles=tuple(math.radians(r[3]) for r in rows), axis=1, center=(0.5, 0.05, 0.0))
+    for t in (0.2, 0.5, 0.77, 1.3):
+        np.testing.assert_allclose(m.displacement(t), inline.displacement(t), atol=1e-15)
+        assert m.angle(t, 2) == pytest.approx(inline.angle(t, 2), abs=1e-12)
+    assert math.degrees(m.angle(0.5)) == pytest.approx(2.0)
+
+
+def test_long_measured_table_is_a_clamped_spline():
+    """The spline's tridiagonal solve (O(n), for a measured history of thousands of rows) passes through every row
+    and is clamped at both ends, with acceleration the second derivative; a dense solve would take n^2 memory."""
+    t = np.linspace(0.0, 8.0, 4001)
+    a = np.radians(4.0) * np.sin(3.84 * t) * (1 - np.exp(-t))
+    m = Table(2, times=tuple(t), table=tuple((0.0, 0.0) for _ in t), angles=tuple(a), axis=1)
+    for k in (1, 1000, 2500, 3999):
+        assert m.angle(t[k]) == pytest.approx(a[k], abs=1e-12)
+    assert m.angle(0.0, 1) == 0.0
+    tm = 4.00123
+    exact = np.radians(4.0) * (-(3.84 ** 2) * np.sin(3.84 * tm) * (1 - np.exp(-tm))
+                               + 2 * 3.84 * np.cos(3.84 * tm) * np.exp(-tm) - np.sin(3.84 * tm) * np.exp(-tm))
+    assert m.angle(tm, 2) == pytest.approx(exact, rel=1e-3)
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("t,rotation\n0,0\n1,1\n", "header must name a 'time' column"),
+    ("time,rotation,rotation\n0,0,0\n1,1,1\n", "each once"),
+    ("time,rotation\n0,0\n1\n", "line 3: 1 values, expected 2"),
+    ("time,rotation\n0,0\n1,x\n", "not a number"),
+    ("time,rotation\n0,0\n1,nan\n", "not finite"),
+    ("time,rotation\n", "has no rows"),
+    ("time,rotation\n0,0\n0,1\n", "increase strictly"),
+])
+def test_bad_motion_file(tmp_path, text, needle):
+    with pytest.raises(CaseError) as e:
+        load_case(str(_file_case(tmp_path, text)))
+    assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_motion_file_missing_or_doubled(tmp_path):
+    with pytest.raises(CaseError, match="does not exist"):
+        load_case(str(_file_case(tmp_path, "time,rotation\n0,0\n1,1\n", file="motions/none.csv")))
+    path = _file_case(tmp_path, "time,rotation\n0,0\n1,1\n")
+    path.write_text(path.read_text().replace('axis = "y"', 'axis = "y"\ntimes = [0.0, 1.0]'))
+    with pytest.raises(CaseError, match="either in file or as times"):
+        load_case(str(path))
+
+
+def test_run_folder_keeps_its_motion_file(tmp_path, ti32):
+    """The run folder holds a copy of the motion file and a case.toml that names it there: it reruns alone."""
+    src = tmp_path / "src"
+    src.mkdir()
+    path = _file_case(src, "time,rotation\n0,0\n0.5,1\n1,0\n")
+    run = tmp_path / "run"
+    res = run_case(load_case(str(path)), run, max_steps=2)
+    assert res.status == "ok"
+    assert (run / "motions" / "roll.csv").is_file()
+    assert 'file = "motions/roll.csv"' in (run / "case.toml").read_text()
+    (src / "motions" / "roll.csv").unlink()
+    again = load_case(str(run / "case.toml"))
+    assert again.motion.angle(0.5) == pytest.approx(math.radians(1.0))
+
+
+def test_rolling_tank_follows_the_measured_roll_with_its_sign():
+    """The rolling tank's roll history (SPHERIC 10, converted from DualSPHysics' sign: positive there lifts the +x
+    side) turns the tank the experiment's way: its first extreme, at 0.57 s, lifts the right wall by 3.9 degrees;
+    at the first impact on the left wall (2.375 s) the left wall is the low one, where the water piles up."""
+    case = load_case("rolling_tank")
+    m = case.motion
+    L = case.tank[0]
+    for t, deg in ((0.572, 3.92), (2.3749, 3.22)):
+        zl, zr = m.transform(np.array([[0.0, 0.0], [L, 0.0]]), t)[:, 1]
+        assert zr - zl == pytest.approx(L * math.sin(math.radians(deg)), rel=0.01)
