@@ -242,6 +242,7 @@ s6)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the default pre
     (cd .peer && timeout 100 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
       --time-limit 50 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
   fi
-  paper3d_sensors_and_still3d ${S6_RUN_S:-180}
+  timeout 60 python3 scripts/mesh_timing.py /tmp/mesh_timing 2>&1 | tail -1 | tee "$out/mesh_timing.json"
+  paper3d_sensors_and_still3d ${S6_RUN_S:-170}
   ;;
 esac

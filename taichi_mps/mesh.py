@@ -107,13 +107,17 @@ def inside(V, F, axes) -> np.ndarray:
 
 
 def _point_triangle_distance(P, a, b, c) -> np.ndarray:
-    """Distance from each point of P (n, 3) to the triangle abc (closest-point regions, Ericson 2005, 5.1.5)."""
+    """Distance from each point of P (n, 3) to the triangle abc (closest-point regions, Ericson 2005, 5.1.5); a, b, c
+    are one triangle's corners (3,) or one triangle per point (n, 3)."""
+    def dot(u, v):
+        return np.einsum("ij,ij->i", u, v) if u.ndim == 2 and v.ndim == 2 else u @ v
+    a, b, c = (np.broadcast_to(q, P.shape) for q in (a, b, c))
     ab, ac, ap = b - a, c - a, P - a
-    d1, d2 = ap @ ab, ap @ ac
+    d1, d2 = dot(ap, ab), dot(ap, ac)
     bp = P - b
-    d3, d4 = bp @ ab, bp @ ac
+    d3, d4 = dot(bp, ab), dot(bp, ac)
     cp = P - c
-    d5, d6 = cp @ ab, cp @ ac
+    d5, d6 = dot(cp, ab), dot(cp, ac)
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
@@ -121,52 +125,81 @@ def _point_triangle_distance(P, a, b, c) -> np.ndarray:
         den = va + vb + vc
         v = np.where(den != 0, vb / den, 0.0)
         w = np.where(den != 0, vc / den, 0.0)
-        Q = a + np.outer(v, ab) + np.outer(w, ac)                            # inside the face
+        Q = a + v[:, None] * ab + w[:, None] * ac                            # inside the face
         # edges
         v_ab = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
         v_ac = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
         w_bc = np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0)
-    reg = [((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, P.shape)),
-           ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, P.shape)),
-           ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, P.shape)),
-           ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + np.outer(v_ab, ab)),
-           ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + np.outer(v_ac, ac)),
-           ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), b + np.outer(w_bc, c - b))]
+    reg = [((d1 <= 0) & (d2 <= 0), lambda: a),
+           ((d3 >= 0) & (d4 <= d3), lambda: b),
+           ((d6 >= 0) & (d5 <= d6), lambda: c),
+           ((vc <= 0) & (d1 >= 0) & (d3 <= 0), lambda: a + v_ab[:, None] * ab),
+           ((vb <= 0) & (d2 >= 0) & (d6 <= 0), lambda: a + v_ac[:, None] * ac),
+           ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), lambda: b + w_bc[:, None] * (c - b))]
     done = np.zeros(len(P), bool)
     for m, q in reg:                  # the Voronoi regions of the vertices and edges; the rest is the face's
         m = m & ~done
-        Q[m] = q[m]
+        if m.any():
+            Q[m] = q()[m]
         done |= m
     return np.linalg.norm(P - Q, axis=1)
 
 
-def depth(points, V, F, band: float) -> np.ndarray:
-    """Distance from each point (n, 3) to the mesh surface, for points within ``band`` of it (``band`` beyond)."""
+def _expand(counts):
+    """For counts (n,): the owner of each of sum(counts) items and its rank within its owner."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    first = np.cumsum(counts) - counts
+    return owner, np.arange(int(counts.sum())) - first[owner]
+
+
+def depth(points, V, F, band: float, pairs_per_batch: int = 400_000) -> np.ndarray:
+    """Distance from each point (n, 3) to the mesh surface, for points within ``band`` of it (``band`` beyond).
+
+    The points are bucketed on a grid of cell size ``band``; each triangle is paired with the points of the cells
+    its box widened by ``band`` touches; the pairs within ``band`` of the triangle's box get the exact
+    point-triangle distance, in batches of about ``pairs_per_batch`` (numpy over the pairs, not a Python loop over
+    the triangles)."""
     P = np.asarray(points, float)
     out = np.full(len(P), float(band))
-    if not len(P):
+    if not len(P) or not len(F):
         return out
-    lo, hi = P.min(axis=0), P.max(axis=0)
-    # bucket the points on a grid of cell size band, so that each triangle looks at the points near it only
+    lo = P.min(axis=0)
     h = float(band)
     cell = np.floor((P - lo) / h).astype(np.int64)
     shape = cell.max(axis=0) + 1
     flat = (cell[:, 0] * shape[1] + cell[:, 1]) * shape[2] + cell[:, 2]
     order = np.argsort(flat, kind="stable")
     starts = np.searchsorted(flat[order], np.arange(int(np.prod(shape)) + 1))
-    for tri in V[F]:
-        tlo = np.floor((tri.min(axis=0) - h - lo) / h).astype(np.int64)
-        thi = np.floor((tri.max(axis=0) + h - lo) / h).astype(np.int64)
-        if np.any(thi < 0) or np.any(tlo >= shape):
-            continue
-        tlo, thi = np.maximum(tlo, 0), np.minimum(thi, shape - 1)
-        ids = []
-        for i in range(tlo[0], thi[0] + 1):
-            for j in range(tlo[1], thi[1] + 1):
-                c0 = (i * shape[1] + j) * shape[2]
-                ids.append(order[starts[c0 + tlo[2]]:starts[c0 + thi[2] + 1]])
-        ids = np.concatenate(ids) if ids else np.zeros(0, np.int64)
-        if len(ids):
-            d = _point_triangle_distance(P[ids], tri[0], tri[1], tri[2])
-            np.minimum.at(out, ids, d)
+    T = V[F]
+    tlo = np.floor((T.min(axis=1) - h - lo) / h).astype(np.int64)
+    thi = np.floor((T.max(axis=1) + h - lo) / h).astype(np.int64)
+    near = ~(np.any(thi < 0, axis=1) | np.any(tlo >= shape, axis=1))
+    T, tlo, thi = T[near], np.maximum(tlo[near], 0), np.minimum(thi[near], shape - 1)
+    ext = thi - tlo + 1
+    bmin, bmax = T.min(axis=1), T.max(axis=1)
+    per_tri = 27 * max(1, len(P) // max(1, int(np.count_nonzero(np.diff(starts)))))   # a guess of pairs per triangle
+    step = max(1, pairs_per_batch // per_tri)
+    for s0 in range(0, len(T), step):
+        ex, tl = ext[s0:s0 + step], tlo[s0:s0 + step]
+        # (triangle, cell) pairs over each triangle's cell box
+        tri, k = _expand(ex.prod(axis=1))
+        e = ex[tri]
+        ck = tl[tri] + np.stack([k // (e[:, 1] * e[:, 2]), (k // e[:, 2]) % e[:, 1], k % e[:, 2]], axis=1)
+        cid = (ck[:, 0] * shape[1] + ck[:, 1]) * shape[2] + ck[:, 2]
+        cnt = starts[cid + 1] - starts[cid]
+        # (triangle, point) pairs, in batches
+        pair_cell, rank = _expand(cnt)
+        for b0 in range(0, len(pair_cell), pairs_per_batch):
+            pc, rk = pair_cell[b0:b0 + pairs_per_batch], rank[b0:b0 + pairs_per_batch]
+            pid = order[starts[cid[pc]] + rk]
+            ti_ = s0 + tri[pc]
+            # the distance to the triangle's box bounds the distance to the triangle: only pairs within the band
+            # of the box need the exact distance (about a sixth of them)
+            X = P[pid]
+            gap = np.maximum(np.maximum(bmin[ti_] - X, X - bmax[ti_]), 0.0)
+            m = np.einsum("ij,ij->i", gap, gap) < h * h
+            pid, ti_ = pid[m], ti_[m]
+            tt = T[ti_]
+            d = _point_triangle_distance(X[m], tt[:, 0], tt[:, 1], tt[:, 2])
+            np.minimum.at(out, pid, d)
     return out

@@ -126,6 +126,25 @@ def test_point_triangle_distance_against_sampling():
         assert np.all(d <= brute + 1e-12) and np.all(brute - d < 0.05)
 
 
+def test_depth_is_the_nearest_triangles_distance():
+    """depth() (points bucketed, triangle-point pairs batched, pairs beyond the band of a triangle's box skipped)
+    equals the minimum of the point-triangle distance over every triangle, capped at the band, for points inside,
+    outside and far away, with a batch small enough to split the pairs.  Guards the pairing: a pair lost between
+    cells or batches leaves a point at the band, a wrong triangle gives it a larger depth."""
+    rng = np.random.default_rng(3)
+    V = box_vertices([0.2, 0.25, 0.3], [0.7, 0.65, 0.8]) + rng.normal(scale=0.02, size=(8, 3))
+    P = rng.random((3000, 3))
+    band = 0.12
+    brute = np.minimum(band, np.min([_point_triangle_distance(P, *V[f]) for f in CUBE_F], axis=0))
+    for batch in (400_000, 500):
+        np.testing.assert_allclose(depth(P, V, CUBE_F, band, pairs_per_batch=batch), brute, atol=1e-12)
+    # a triangle per point (the batched form) gives each point its own triangle's distance
+    tri = V[CUBE_F[rng.integers(0, 12, len(P))]]
+    per_point = _point_triangle_distance(P, tri[:, 0], tri[:, 1], tri[:, 2])
+    one_by_one = np.array([_point_triangle_distance(P[[k]], *tri[k])[0] for k in range(len(P))])
+    np.testing.assert_allclose(per_point, one_by_one, atol=1e-12)
+
+
 def test_mesh_path_is_relative_to_the_case_file(tmp_path):
     write(tmp_path / "box.stl", box_vertices([0, 0, 0], [0.16, 0.4, 0.16]), CUBE_F)
     (tmp_path / "c.toml").write_text(
