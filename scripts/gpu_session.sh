@@ -245,4 +245,24 @@ s6)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the default pre
   timeout 60 python3 scripts/mesh_timing.py /tmp/mesh_timing 2>&1 | tail -1 | tee "$out/mesh_timing.json"
   paper3d_sensors_and_still3d ${S6_RUN_S:-170}
   ;;
+s7)  # (~5.5 min) the short form of s6 for a budget near 450 s: the CUDA test; the paper's size with the default
+     # preconditioner and with Jacobi; SPH_Taichi's WCSPH beside it; the mesh timing; the paper's 3-D dam break with
+     # the wall sensors cut at S7_RUN_S (its probes and steps kept)
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  for pc in auto jacobi; do
+    timeout 60 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
+       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
+  done
+  if [ -f .peer/bench.py ]; then
+    (cd .peer && timeout 80 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
+      --time-limit 40 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
+  fi
+  timeout 40 python3 scripts/mesh_timing.py /tmp/mesh_timing 2>&1 | tail -1 | tee "$out/mesh_timing.json"
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  d=/tmp/runs/dambreak3d-sensors-0.01-default
+  timeout ${S7_RUN_S:-100} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
+  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
+    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
+  ;;
 esac
