@@ -265,4 +265,14 @@ s7)  # (~5.5 min) the short form of s6 for a budget near 450 s: the CUDA test; t
   mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
     "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
   ;;
+s8)  # (~4 min) the last resort for a budget near 300 s: the CUDA test, the paper's size with the default
+     # preconditioner, SPH_Taichi's WCSPH beside it on the same card
+  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
+     --out "$out/bench-l0_0.01-auto" 2>&1 | grep -v "^\[Taichi\]"
+  if [ -f .peer/bench.py ]; then
+    (cd .peer && timeout 60 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
+      --time-limit 25 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
+  fi
+  ;;
 esac
