@@ -30,18 +30,51 @@ bench_new_old() {
   done
 }
 # the paper's 3-D dam break at l0 = 0.01 m to t = 1.4 s with today's defaults and the wall sensors, cut at $1 seconds
-# (a cut-off run keeps its probes), then 3-D still water at l0 = 12.5 mm (parts s4a and s5)
-paper3d_sensors_and_still3d() {
+# (a cut-off run keeps its probes)
+paper3d_sensors() {
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
   local d=/tmp/runs/dambreak3d-sensors-0.01-default
   timeout $1 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
     --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
   mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
     "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
-  d=/tmp/runs/hydrostatic3d-0.0125
+}
+# 3-D still water at l0 = 12.5 mm
+still3d() {
+  local d=/tmp/runs/hydrostatic3d-0.0125
   timeout 60 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 --out $d --quiet \
     2>&1 | tail -4 | tee "$out/run-hydrostatic3d-0.0125.txt"
   mkdir -p "$out/hydrostatic3d-0.0125"; cp $d/summary.json $d/probes.h5 $d/case.toml "$out/hydrostatic3d-0.0125/" 2>/dev/null
+}
+# parts s4a and s5: both of the above, the first cut at $1 seconds
+paper3d_sensors_and_still3d() {
+  paper3d_sensors $1
+  still3d
+}
+# the CUDA test (issue #17); $1: its time limit
+cuda_test() {
+  timeout $1 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+}
+# the paper's size on the card with each preconditioner named after the first two arguments ($1: time limit of
+# each, $2: timed steps)
+bench_preconditioners() {
+  local lim=$1 steps=$2; shift 2
+  for pc in "$@"; do
+    timeout $lim python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps $steps --warmup 2 --cg-iters 10 \
+       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
+  done
+}
+# SPH_Taichi's WCSPH on the same tank and card (issue #16's side-by-side; .peer/ carried, see
+# ../shared/peers/sph_taichi/README.md); $1: time limit, $2: its own limit on the timed steps
+peer_wcsph() {
+  if [ -f .peer/bench.py ]; then
+    (cd .peer && timeout $1 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
+      --time-limit $2 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
+  fi
+}
+# issue #18's mesh timing (numpy on the host); $1: time limit
+mesh_timing() {
+  timeout $1 python3 scripts/mesh_timing.py /tmp/mesh_timing 2>&1 | tail -1 | tee "$out/mesh_timing.json"
 }
 
 case $part in
@@ -218,61 +251,35 @@ s4a)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the V-cycle an
       # the paper's 3-D dam break at l0 = 0.01 m to t = 1.4 s with today's defaults, the wall-normal divergence and
       # the wall sensors; 3-D still
       # water at l0 = 12.5 mm with today's defaults
-  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  for pc in multigrid jacobi; do
-    timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
-       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
-  done
+  cuda_test 90
+  bench_preconditioners 75 6 multigrid jacobi
   paper3d_sensors_and_still3d ${S4_RUN_S:-210}
   ;;
 s5)  # (~6.5 min) 2026-12-17, for a budget near 600 s: the CUDA test; the paper's 3-D dam break at l0 = 0.01 m with
      # today's defaults and the wall sensors (cut at S5_RUN_S; a cut-off run keeps its probes); 3-D still water at 12.5 mm
-  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
+  cuda_test 90
   paper3d_sensors_and_still3d ${S5_RUN_S:-200}
   ;;
 s6)  # (~9 min) 2026-12-17: the CUDA test; the paper's size with the default preconditioner and with Jacobi, then
-     # SPH_Taichi's WCSPH on the same tank and card (issue #16's side-by-side; .peer/ carried, see
-     # ../shared/peers/sph_taichi/README.md); the paper's 3-D dam break with the wall sensors (cut at S6_RUN_S); 3-D still water
-  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  for pc in auto jacobi; do
-    timeout 75 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 6 --warmup 2 --cg-iters 10 \
-       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
-  done
-  if [ -f .peer/bench.py ]; then
-    (cd .peer && timeout 100 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
-      --time-limit 50 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
-  fi
-  timeout 60 python3 scripts/mesh_timing.py /tmp/mesh_timing 2>&1 | tail -1 | tee "$out/mesh_timing.json"
+     # SPH_Taichi's WCSPH on the same tank and card; the mesh timing; the paper's 3-D dam break with the wall
+     # sensors (cut at S6_RUN_S); 3-D still water
+  cuda_test 90
+  bench_preconditioners 75 6 auto jacobi
+  peer_wcsph 100 50
+  mesh_timing 60
   paper3d_sensors_and_still3d ${S6_RUN_S:-170}
   ;;
-s7)  # (~5.5 min) the short form of s6 for a budget near 450 s: the CUDA test; the paper's size with the default
-     # preconditioner and with Jacobi; SPH_Taichi's WCSPH beside it; the mesh timing; the paper's 3-D dam break with
-     # the wall sensors cut at S7_RUN_S (its probes and steps kept)
-  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  for pc in auto jacobi; do
-    timeout 60 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
-       --set numerics.preconditioner=$pc --out "$out/bench-l0_0.01-$pc" 2>&1 | grep -v "^\[Taichi\]"
-  done
-  if [ -f .peer/bench.py ]; then
-    (cd .peer && timeout 80 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
-      --time-limit 40 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
-  fi
-  timeout 40 python3 scripts/mesh_timing.py /tmp/mesh_timing 2>&1 | tail -1 | tee "$out/mesh_timing.json"
-  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  d=/tmp/runs/dambreak3d-sensors-0.01-default
-  timeout ${S7_RUN_S:-100} python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -8 | tee "$out/run-sensors-0.01-default.txt"
-  mkdir -p "$out/dambreak3d-sensors-0.01-default"; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml \
-    "$out/dambreak3d-sensors-0.01-default/" 2>/dev/null
+s7)  # (~5.5 min) the short form of s6 for a budget near 450 s: the same, shorter, without the still water
+  cuda_test 90
+  bench_preconditioners 60 5 auto jacobi
+  peer_wcsph 80 40
+  mesh_timing 40
+  paper3d_sensors ${S7_RUN_S:-100}
   ;;
 s8)  # (~4 min) the last resort for a budget near 300 s: the CUDA test, the paper's size with the default
      # preconditioner, SPH_Taichi's WCSPH beside it on the same card
-  timeout 90 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
-  timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 5 --warmup 2 --cg-iters 10 \
-     --out "$out/bench-l0_0.01-auto" 2>&1 | grep -v "^\[Taichi\]"
-  if [ -f .peer/bench.py ]; then
-    (cd .peer && timeout 60 python3 bench.py --arch cuda --method WCSPH --spacing 0.01 --warmup 20 --steps 2000 \
-      --time-limit 25 2>&1 | tail -1 | tee "$out/peer-sph_taichi-wcsph-0.01.json")
-  fi
+  cuda_test 90
+  bench_preconditioners 70 5 auto
+  peer_wcsph 60 25
   ;;
 esac
