@@ -26,7 +26,11 @@ def state_arrays(solver) -> dict:
 def save(run_dir: Path, solver, driver: dict) -> Path:
     path = Path(run_dir) / NAME
     tmp = Path(run_dir) / (NAME + ".tmp.npz")
-    arrays = state_arrays(solver)
+    # a multi-rank run gathers the whole scene on rank 0 (the others write nothing): a checkpoint is the same file
+    # whatever the number of ranks, and resumes on any number
+    arrays = solver.checkpoint_arrays() if hasattr(solver, "checkpoint_arrays") else state_arrays(solver)
+    if arrays is None:
+        return None
     meta = dict(driver, t=solver.t, step=solver.step_count, excluded=solver.excluded, N=solver.N,
                 dim=solver.dim, precision=solver.case.precision, last_vmax=solver.last_vmax,
                 last_amax=solver.last_amax, last_rel_speed=solver.last_rel_speed)
@@ -50,6 +54,8 @@ def load(run_dir: Path) -> tuple[dict, dict]:
 def restore(solver, arrays: dict, meta: dict):
     """Put a checkpoint back into a solver built from the same case."""
     from .config import CaseError
+    if hasattr(solver, "restore"):              # a multi-rank run's ranks (taichi_mps/parallel/rank.py)
+        return solver.restore(arrays, meta)
     if meta["N"] != solver.N or meta["dim"] != solver.dim or meta["precision"] != solver.case.precision:
         raise CaseError(f"checkpoint does not match the case: {meta['N']} particles, {meta['dim']}-D, "
                         f"{meta['precision']} vs {solver.N}, {solver.dim}-D, {solver.case.precision}")

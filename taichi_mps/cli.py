@@ -6,6 +6,7 @@ a run that fails numerically writes its summary with ``"status": "failed"`` and 
 """
 import argparse
 import datetime
+import os
 import sys
 from pathlib import Path
 
@@ -36,6 +37,7 @@ def build_parser():
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a case key, e.g. --set numerics.gamma=0.05 (repeatable)")
     p.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
+    p.add_argument("--max-steps", type=int, metavar="N", help="stop after N steps (before t_end; for timing runs)")
     p.add_argument("--debug", action="store_true", help="Taichi debug mode (bounds-checked fields, ~3x slower)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--profile", action="store_true",
@@ -135,19 +137,63 @@ def main(argv=None) -> int:
             case = load_case(args.case, dim=args.dim, overrides=_overrides(args))
         if args.threads is not None and args.threads < 1:
             raise CaseError(f"--threads: must be >= 1, got {args.threads}")
+        if args.max_steps is not None and args.max_steps < 1:
+            raise CaseError(f"--max-steps: must be >= 1, got {args.max_steps}")
+        comm = _world()
+        threads = args.threads
+        if comm.size > 1:      # the ranks of one host share its cores; one GPU per rank, by local rank
+            threads = threads or max(1, (os.cpu_count() or 1) // comm.local_size)
+            gpus = _gpu_count() if args.arch in ("cuda", "auto") else 0
+            if gpus and "CUDA_VISIBLE_DEVICES" not in os.environ:     # ranks beyond the GPUs share them
+                os.environ["CUDA_VISIBLE_DEVICES"] = str(comm.local_rank % gpus)
         from .arch import ArchError, init_taichi
         try:
-            arch = init_taichi(args.arch, case.precision, debug=args.debug, cpu_threads=args.threads)
+            arch = init_taichi(args.arch, case.precision, debug=args.debug, cpu_threads=threads)
         except ArchError as e:
             raise CaseError(str(e)) from None
         _check_memory(case)
         if args.resume is None:
-            run_dir = _resolve_run_dir(args, case)
+            run_dir = _root_decides(comm, lambda: _resolve_run_dir(args, case))
     except CaseError as e:
-        print(f"error: {e}", file=sys.stderr)
+        if _world().rank == 0:
+            print(f"error: {e}", file=sys.stderr)
         return 2
+    if comm.rank > 0:                     # rank 0 reports for the run
+        sys.stdout = open(os.devnull, "w")
     return _run(case, run_dir, arch, quiet=args.quiet, render=args.render, checkpoint_every=every,
-                resume=args.resume is not None, profile=args.profile)
+                resume=args.resume is not None, profile=args.profile, max_steps=args.max_steps)
+
+
+def _gpu_count() -> int:
+    """NVIDIA GPUs on this host (nvidia-smi -L), 0 without the tool."""
+    import subprocess
+    try:
+        out = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=20).stdout
+    except (OSError, subprocess.SubprocessError):
+        return 0
+    return sum(1 for line in out.splitlines() if line.startswith("GPU "))
+
+
+def _world():
+    from .parallel import world
+    try:
+        return world()
+    except RuntimeError as e:
+        raise CaseError(str(e)) from None
+
+
+def _root_decides(comm, make):
+    """``make()`` on rank 0 only (the run folder), its result or its CaseError on every rank."""
+    res, err = None, None
+    if comm.rank == 0:
+        try:
+            res = make()
+        except CaseError as e:
+            err = str(e)
+    res, err = comm.bcast((res, err))
+    if err is not None:
+        raise CaseError(err)
+    return res
 
 
 def _resume_case(args):
@@ -180,14 +226,18 @@ def _check_memory(case):
                         f"more than this machine's {avail / 2**30:.1f} GiB; coarsen l0")
 
 
-def _run(case, run_dir, arch, quiet=False, render=False, checkpoint_every=None, resume=False, profile=False) -> int:
+def _run(case, run_dir, arch, quiet=False, render=False, checkpoint_every=None, resume=False, profile=False,
+         max_steps=None) -> int:
     from .simulation import run_case
     what = "resuming" if resume else "case"
-    print(f"taichi_mps: {what} {case.name} ({case.dim}-D, l0 = {case.l0:g} m, {case.precision}, {arch}) -> {run_dir}")
+    from .parallel import world
+    ranks = world().size
+    on = f"{arch}" + (f", {ranks} ranks" if ranks > 1 else "")
+    print(f"taichi_mps: {what} {case.name} ({case.dim}-D, l0 = {case.l0:g} m, {case.precision}, {on}) -> {run_dir}")
     progress, close = _progress(case, quiet)
     try:
         res = run_case(case, run_dir, arch=arch, progress=progress, render=render, checkpoint_every=checkpoint_every,
-                       resume=resume, profile=profile)
+                       resume=resume, profile=profile, max_steps=max_steps)
     finally:
         close()
     s = res.summary

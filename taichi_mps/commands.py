@@ -27,6 +27,25 @@ def _csv(kind, conv):
 
 
 # ---------------------------------------------------------------------------------------------------------------------
+def _bench_ranks(args) -> int:
+    """``bench --ranks``: strong (or ``--weak``) scaling through taichi_mps/parallel/scaling.py."""
+    from .cli import prepare_out_dir
+    from .parallel import scaling
+    if any(r < 1 for r in args.ranks):
+        raise CaseError(f"--ranks: counts must be >= 1, got {args.ranks}")
+    case = load_case(args.case, dim=args.dim)
+    out = prepare_out_dir(args.out or Path("output") / "bench-ranks", args.overwrite)
+    argv = [args.case, "--ranks", ",".join(map(str, args.ranks)), "--l0", str(args.l0 or case.l0), "--steps",
+            str(args.steps), "--arch", (args.archs or ["cpu"])[0], "--out", str(out / "scaling.json")]
+    if args.dim:
+        argv += ["--dim", str(args.dim)]
+    if args.weak:
+        argv.append("--weak")
+    for kv in args.set + ([f'numerics.precision="{args.precision}"'] if args.precision else []):
+        argv += ["--set", kv]
+    return scaling.main(argv)
+
+
 def bench(argv) -> int:
     from .arch import _has_cuda_driver
     from .bench import bar_chart, run_configs, speedups, table
@@ -51,7 +70,12 @@ def bench(argv) -> int:
     p.add_argument("--timeout", type=float, default=None, help="seconds per configuration before it is abandoned")
     p.add_argument("--render-frames", type=int, default=0,
                    help="also time K off-screen GGUI frames of the particle set (one PNG kept per config in --out)")
+    p.add_argument("--ranks", type=_csv("rank counts", int), default=None,
+                   help="scaling over MPI ranks instead, e.g. 1,2,4: one mpirun per count (docs/parallel.md)")
+    p.add_argument("--weak", action="store_true", help="with --ranks: weak scaling (l0 shrinks as ranks^(-1/D))")
     args = p.parse_args(argv)
+    if args.ranks:
+        return _bench_ranks(args)
     for k in ("steps", "warmup", "cg_iters", "render_frames"):
         lo = 1 if k in ("cg_iters",) else 0
         if getattr(args, k) < lo:

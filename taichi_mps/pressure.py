@@ -38,6 +38,8 @@ from .geometry import GHOST, WALL
 from .operators import weight
 from .reduce import PartialSums
 
+PRECONDITIONER_INLINE = {"jacobi": True, "multigrid": False, "additive": False}
+
 
 @dataclass
 class SolveStats:
@@ -68,8 +70,15 @@ class PressureSolver:
                  frame=None, serial: bool = False, matrix_precision: str = "real",
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
-                 wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None):
+                 wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None,
+                 dist=None):
         self.s, self.grid, self.ops = state, grid, ops
+        # a multi-rank run (taichi_mps/parallel/rank.py): ``dist.comm`` reduces the dot products over the ranks and
+        # ``dist.exchange_rows(field)`` refreshes the halo rows of a CG vector from their owners; state.owned masks
+        # the halo rows out of every sum.  None on one process.
+        self.dist = dist
+        if dist is not None and (serial or not PRECONDITIONER_INLINE.get(preconditioner, False)):
+            raise ValueError("a multi-rank PPE needs the parallel CG with an inline preconditioner (jacobi)")
         N, real = state.N, state.real
         self.N = N
         self.rows = rows = ppe_rows(state.kind_np)
@@ -183,7 +192,10 @@ class PressureSolver:
             self.b[i] = 0.0
             self.diag[i] = 1.0
             if self.unknown[i]:
-                ti.atomic_add(self.n_unknown[None], 1)
+                if ti.static(self.s.has_owned):
+                    ti.atomic_add(self.n_unknown[None], self.s.owned[i])
+                else:
+                    ti.atomic_add(self.n_unknown[None], 1)
                 own = 0                      # a wall row that the wall strategy assembles itself
                 if ti.static(self.walls.own_rows):
                     own = self.s.kind[i] == WALL
@@ -286,11 +298,16 @@ class PressureSolver:
 
     @ti.func
     def _add(self, target: ti.template(), slot: ti.template(), i, v):
-        """target += v for row i: directly into the 0-D field, or (block_partials) into row i's partial sum."""
-        if ti.static(self.block_partials):
-            self.partials.add(slot, i, v)
-        else:
-            target[None] += v
+        """target += v for row i: directly into the 0-D field, or (block_partials) into row i's partial sum.  A halo
+        row of a multi-rank run adds nothing (its owner adds it)."""
+        keep = 1
+        if ti.static(self.s.has_owned):
+            keep = self.s.owned[i]
+        if keep:
+            if ti.static(self.block_partials):
+                self.partials.add(slot, i, v)
+            else:
+                target[None] += v
 
     @ti.func
     def _fold(self, target: ti.template(), slot: ti.template()):
@@ -381,6 +398,8 @@ class PressureSolver:
         """n parallel CG iterations (three kernels each, four with a stored preconditioner); |r|^2 is reduced in the
         last one only, the one the host reads next."""
         inline = self.pc.inline
+        if self.dist is not None:
+            return self._iterate_ranks(n)
         for k in range(n):
             self._cg_matvec()
             self._cg_update(1 if k == n - 1 else 0)
@@ -388,6 +407,19 @@ class PressureSolver:
                 self.pc.apply()
             self._cg_direction()
 
+    def _iterate_ranks(self, n: int):
+        """``iterate`` across ranks: the halo rows of d from their owners before each product, and every dot product
+        summed over the ranks before the kernel that uses it (the same arithmetic as one process, in another
+        summation order)."""
+        comm = self.dist.comm
+        for k in range(n):
+            self.dist.exchange_rows(self.d)
+            self._cg_matvec()
+            self.pq[None] = comm.allreduce(float(self.pq[None]))
+            self._cg_update(1)
+            rz, rr = comm.allreduce(np.array([self.rz_new[None], self.rr[None]]))
+            self.rz_new[None], self.rr[None] = float(rz), float(rr)
+            self._cg_direction()
     # residual replacements a solve may make when the recursive residual has met tol but the true one has not
     MAX_RESTARTS = 2
 
@@ -408,6 +440,8 @@ class PressureSolver:
             if not math.isfinite(rr):
                 return self._stats(it, rr, bb, restarts)
             rr_true, self._aa = self._true_residual()
+            if self.dist is not None:
+                rr_true, self._aa = self.dist.comm.allreduce(np.array([rr_true, self._aa]))
             if (rr_true <= self.tol ** 2 * bb or it >= self.max_iter or restarts >= self.MAX_RESTARTS
                     or not rr_true < 0.25 * last_true):
                 return self._stats(it, rr_true, bb, restarts)
@@ -420,6 +454,9 @@ class PressureSolver:
         if self.serial is not None:
             return self.serial.solve(self.tol, max_iter)
         bb, rr = self._cg_init()
+        if self.dist is not None:
+            bb, rz, rr = self.dist.comm.allreduce(np.array([bb, self.rz_new[None], rr]))
+            self.rz_new[None] = float(rz)
         if bb == 0.0:
             self._zero_unknowns()
             return 0, 0.0, 0.0
@@ -490,7 +527,10 @@ class PressureSolver:
                 raise self.overflow(fullest)
         stats = self.cg()
         for _ in range(self.release_passes):   # numerics.negative_pressure = "release": water holds no tension
-            if self._release_tension() == 0:
+            released = self._release_tension()
+            if self.dist is not None:           # every rank takes the same decision (halo rows count on theirs too)
+                released = self.dist.comm.allreduce(int(released))
+            if released == 0:
                 break
             self.assemble(dt)
             again = self.cg()
@@ -517,5 +557,8 @@ class PressureSolver:
             if self.unknown[i] and self.s.p[i] < 0:
                 self.unknown[i] = 0
                 self.s.p[i] = 0.0
-                n += 1
+                if ti.static(self.s.has_owned):
+                    n += self.s.owned[i]
+                else:
+                    n += 1
         return n

@@ -24,6 +24,10 @@
   capped at the tank's length.
 
 All positions are measured from the tank's inner faces (x = 0 is the inner face of the upstream wall).
+
+Across ranks (taichi_mps/parallel) every probe is a sum, maximum or fit over particles: each rank reduces its owned
+particles (its halo copies are masked out by ``state.owned``) and ``comm`` combines the ranks' parts; sampled after
+the halo refresh, a neighbour count near a cut sees the same neighbours as on one process.
 """
 import math
 
@@ -48,7 +52,12 @@ def kernel_mean(dim: int, re: float, l0: float) -> float:
 
 @ti.data_oriented
 class ProbeSet:
-    def __init__(self, solver, probes):
+    def __init__(self, solver, probes, comm=None, excluded=None):
+        """``comm``: the ranks' reducer (taichi_mps/parallel/comm.py; None on one process); ``excluded``: the run's
+        global excluded count (default: the solver's)."""
+        from .parallel.comm import SerialComm
+        self.comm = comm if comm is not None else SerialComm()
+        self.excluded = excluded if excluded is not None else (lambda: solver.excluded)
         self.solver = solver
         self.s = solver.state
         self.grid = solver.grid
@@ -76,19 +85,33 @@ class ProbeSet:
         v = list(pos) + [0.0] * (3 - len(pos))
         return v[0], v[1], v[2]
 
-    @ti.kernel
-    def _pressure(self, c0: ti.f64, c1: ti.f64, c2: ti.f64, axis: ti.i32, half: ti.f64,
-                       radius: ti.f64, linear: ti.i32) -> ti.f64:
+    @ti.func
+    def _mine(self, i):
+        """1 unless particle i is a halo copy of another rank's (a multi-rank run)."""
+        out = 1
+        if ti.static(self.s.has_owned):
+            out = self.s.owned[i]
+        return out
+
+    def _pressure(self, c0, c1, c2, axis, half, radius, linear) -> float:
         """Acting pressure of the particles within ``radius`` of a disc (segment in 2-D) of radius ``half`` centred
         at c in the tank face normal to ``axis``; ``half`` = 0 is the point sensor (then ``axis`` does not matter):
         the particles within ``radius`` of c.  Their mean, or (``linear``) the least-squares plane through their
-        pressures read at c: p_mean - g . (x_mean - c) with g = C^-1 cov(x, p) (the mean where C is singular)."""
+        pressures read at c: p_mean - g . (x_mean - c) with g = C^-1 cov(x, p) (the mean where C is singular).  The
+        sums, then (summed over the ranks) their fit."""
+        self._pressure_sums(c0, c1, c2, axis, half, radius)
+        if self.comm.size > 1:
+            self._fit.from_numpy(self.comm.allreduce(self._fit.to_numpy()))
+        return self._pressure_fit(linear)
+
+    @ti.kernel
+    def _pressure_sums(self, c0: ti.f64, c1: ti.f64, c2: ti.f64, axis: ti.i32, half: ti.f64, radius: ti.f64):
         for k in self._fit:
             self._fit[k] = 0.0
         c = ti.Vector([c0, c1, c2])
         D = ti.static(self.dim)
         for i in self.s.x:
-            if self.s.active[i]:
+            if self.s.active[i] and self._mine(i):
                 dn2 = ti.cast(0.0, ti.f64)
                 q2 = ti.cast(0.0, ti.f64)
                 d = ti.Vector.zero(ti.f64, D)
@@ -108,6 +131,10 @@ class ProbeSet:
                         self._fit[2 + D + a] += d[a] * p
                         for b in ti.static(range(D)):
                             self._fit[2 + 2 * D + a * D + b] += d[a] * d[b]
+
+    @ti.kernel
+    def _pressure_fit(self, linear: ti.i32) -> ti.f64:
+        D = ti.static(self.dim)
         out = ti.cast(0.0, ti.f64)
         n = self._fit[0]
         if n > 0:
@@ -131,7 +158,7 @@ class ProbeSet:
     @ti.func
     def _fraction_term(self, j, d, r):
         out = ti.cast(0.0, ti.f64)
-        if self.s.kind[j] == FLUID and self.s.active[j]:
+        if self.s.kind[j] == FLUID and self.s.active[j] and self._mine(j):
             out = ti.cast(weight(r, self.solver.re_pnd), ti.f64)
         return out
 
@@ -155,7 +182,7 @@ class ProbeSet:
         """The first distance along e from the foot o where the fluid fraction falls below 1/2 (linear between
         samples); 0 for a dry column, the column's length if it never falls."""
         self._column(*o, *e, nz)
-        phi = self._col.to_numpy()[:nz]
+        phi = self.comm.allreduce(self._col.to_numpy()[:nz])
         below = np.nonzero(phi < 0.5)[0]
         if len(below) == 0:
             return nz * self.dz
@@ -173,7 +200,7 @@ class ProbeSet:
         o3 = ti.Vector([o0, o1, o2])
         e3 = ti.Vector([e0, e1, e2])
         for i in self.s.x:
-            if self.s.active[i] and self.s.kind[i] == FLUID:
+            if self.s.active[i] and self.s.kind[i] == FLUID and self._mine(i):
                 d = ti.Vector.zero(ti.f64, 3)
                 if ti.static(self.dim == 3):
                     d = ti.Vector([ti.cast(self.s.x[i][0], ti.f64), ti.cast(self.s.x[i][1], ti.f64),
@@ -209,7 +236,7 @@ class ProbeSet:
         distance costs at most 2.4e-7 m in a tank up to 4 m long."""
         self._imax[None] = -1
         for i in self.s.x:
-            if self.s.active[i] and self.s.kind[i] == FLUID:
+            if self.s.active[i] and self.s.kind[i] == FLUID and self._mine(i):
                 nb = self.grid.for_each_neighbour(i, self.s.x, self._fluid_nb, 0)
                 if nb >= min_nb:
                     max_nonneg(self._imax, ti.max(ti.cast(self.s.x[i][axis], ti.f64) - lo, 0.0))
@@ -226,7 +253,7 @@ class ProbeSet:
         if ti.static(self.partials):
             self._diag[None] = ti.Vector.zero(ti.f64, 6)
         for i in self.s.x:
-            if self.s.active[i] and self.s.kind[i] == FLUID:
+            if self.s.active[i] and self.s.kind[i] == FLUID and self._mine(i):
                 interior = ti.cast(1 - self.s.surface[i], ti.f64)
                 t = ti.Vector([0.5 * ti.cast(self.s.v[i].norm_sqr(), ti.f64),
                                gravity * ti.cast(self.s.x[i][self.dim - 1], ti.f64),
@@ -254,11 +281,11 @@ class ProbeSet:
         want of neighbours, not from expansion, are left out of the mean."""
         c = self.solver.case
         m = c.density * c.l0 ** self.dim
-        ke, pe, ns, n_act, nsum, n_int = self._energies(c.gravity)
+        ke, pe, ns, n_act, nsum, n_int = self.comm.allreduce(np.asarray(self._energies(c.gravity), dtype=np.float64))
         ratio = (nsum / n_int) / self.solver.n0 if n_int > 0 and nsum > 0 else 1.0
         if self.solver.motion is not None:  # potential energy from the moving floor
             pe -= c.gravity * self.solver.motion.displacement(self.solver.t)[-1] * n_act
-        return np.array([m * ke, m * pe, n_act * c.l0 ** self.dim / ratio, ns, self.solver.excluded],
+        return np.array([m * ke, m * pe, n_act * c.l0 ** self.dim / ratio, ns, self.excluded()],
                         dtype=np.float64)
 
     def sample(self) -> np.ndarray:
@@ -277,10 +304,11 @@ class ProbeSet:
                 out.append(self._fraction_gauge(foot, up, self._nz[p.name]))
             elif p.kind == "wave_gauge":
                 foot, up = self._gauge_line(p.position)
-                z = self._wave_gauge(*foot, *up, p.radius * self.l0)
+                z = self.comm.allreduce(float(self._wave_gauge(*foot, *up, p.radius * self.l0)), "max")
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
-                x = self._front(p.axis, p.min_neighbours, float(self.grid.lo[p.axis]))
+                x = self.comm.allreduce(float(self._front(p.axis, p.min_neighbours, float(self.grid.lo[p.axis]))),
+                                        "max")
                 if x > -1e29:
                     # measured from the (moving) upstream wall; a particle pressed against the far wall cannot put
                     # the front past the wall's inner face

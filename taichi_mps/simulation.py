@@ -115,16 +115,24 @@ class Simulation:
 
     def __init__(self, case: Case, run_dir: Path | None = None, arch: str | None = None, t_end: float | None = None,
                  render: bool = False, checkpoint_every=None, resume: bool = False, log=print,
-                 profile: bool = False):
+                 profile: bool = False, comm=None):
+        from .parallel import world
+        self.comm = comm = comm if comm is not None else world()
+        self.root = comm.rank == 0          # a multi-rank run writes its one run folder from rank 0
         self.case = case
         self.run_dir = run_dir
         self.log = log
         self.t_end = case.t_end if t_end is None else t_end
         self.steplog = StepLog(wall0=time.perf_counter())
         self.arch = check_running(case.precision, arch)
-        self.solver = solver = MPSSolver(case)
+        if comm.size > 1:
+            from .parallel.rank import RankSolver
+            self.solver = solver = RankSolver(case, comm)
+        else:
+            self.solver = solver = MPSSolver(case)
         solver.timer.enabled = bool(profile)      # phase timing syncs the device 8 times a step: only when asked
-        self.probe_set = ProbeSet(solver, case.probes)
+        self.probe_set = ProbeSet(getattr(solver, "local", solver), case.probes, comm=comm,
+                                  excluded=lambda: solver.excluded)
         self.names = self.probe_set.names + list(ProbeSet.DIAGNOSTICS)
         self.eps = 1e-9 * max(self.t_end, 1.0)
         self.sample = TimeInterval(case.probe_interval)
@@ -150,7 +158,8 @@ class Simulation:
             self.frames = int(meta.get("frames", 0))
             t_ck = solver.t
         self.writer = self.steps_writer = self.snaps = None
-        if run_dir is not None:
+        self.want_snapshots = run_dir is not None and case.snapshot_interval > 0
+        if run_dir is not None and self.root:
             run_dir.mkdir(parents=True, exist_ok=True)
             if not resume:
                 write_case(run_dir, case.resolved_raw())
@@ -161,12 +170,13 @@ class Simulation:
             self.steps_writer = ProbeWriter(run_dir / "steps.h5", STEP_FIELDS, STEP_UNITS, flush_every=500,
                                             resume_until=t_ck)
             if case.snapshot_interval > 0:
-                self.snaps = SnapshotWriter(run_dir, solver.state.kind_np, case.snapshot_fields, case.snapshot_kinds,
+                self.snaps = SnapshotWriter(run_dir, solver.particles.kind.astype(np.int32), case.snapshot_fields,
+                                            case.snapshot_kinds,
                                             case.snapshot_format, case.snapshot_precision, keep_until=t_ck)
         self.series = {n: [] for n in ["time"] + self.names}
         self.renderer = None
         self.render_note = ""
-        if render and run_dir is not None:
+        if render and run_dir is not None and self.root:
             from .render import FrameRenderer
             try:
                 self.renderer = FrameRenderer(case, solver.N)
@@ -177,8 +187,9 @@ class Simulation:
             except RenderUnavailable as e:
                 self.render_note = str(e)
                 log(self.render_note)
+        self.rendering = bool(comm.bcast(self.renderer is not None))   # every rank gathers the frames' arrays
         self.steplog.setup_s = time.perf_counter() - self.steplog.wall0
-        if resume and run_dir is not None:      # the summary covers the whole run, the steps before the kill included
+        if resume and run_dir is not None and self.root:      # the summary covers the whole run, the steps before the kill included
             self.steps_writer.flush()
             st = {k: list(self.steps_writer.f[k][...]) for k in STEP_FIELDS}
             sl = self.steplog
@@ -186,7 +197,7 @@ class Simulation:
             sl.cg_conv, sl.courants = st["cg_converged"], st["courant"]
         self.steplog.loop0 = time.perf_counter()
         self.write_summary()
-        solver.grid.build(solver.state.x, solver.state.active)
+        solver.build_grid()
         if not resume:
             self._outputs(force=True)
 
@@ -207,7 +218,10 @@ class Simulation:
     def t(self) -> float:
         return self.solver.t
 
-    def _arrays_now(self) -> dict:
+    def _arrays_now(self) -> dict | None:
+        """The whole scene's particle arrays (gathered on rank 0 across ranks: None on the others)."""
+        if hasattr(self.solver, "output_arrays"):
+            return self.solver.output_arrays()
         s = self.solver.state
         return {"x": s.x.to_numpy(), "v": s.v.to_numpy(), "p": s.p.to_numpy(), "n": s.n.to_numpy(),
                 "kind": s.kind_np, "surface": s.surface.to_numpy(), "active": s.active.to_numpy()}
@@ -226,16 +240,18 @@ class Simulation:
         if force or self.sample.due(t, eps):
             self._record()
             self.sample.advance(t, eps)
-        want_snap = self.snaps is not None and self.snapshot.due(t, eps)
-        want_frame = self.renderer is not None and self.frame.due(t, eps)
+        want_snap = self.want_snapshots and self.snapshot.due(t, eps)
+        want_frame = self.rendering and self.frame.due(t, eps)
         if want_snap or want_frame:
             a = self._arrays_now()
             if want_snap:
-                self.snaps.write(t, self.solver.step_count, a)
+                if self.snaps is not None:
+                    self.snaps.write(t, self.solver.step_count, a)
                 self.snapshot.advance(t, eps)
             if want_frame:
-                self.renderer.frame(self.run_dir / "frames" / f"{self.frames:06d}.png", t, pad3(a["x"]), a["kind"],
-                                    p=a["p"], v=a["v"], active=a["active"])
+                if self.renderer is not None:
+                    self.renderer.frame(self.run_dir / "frames" / f"{self.frames:06d}.png", t, pad3(a["x"]),
+                                        a["kind"], p=a["p"], v=a["v"], active=a["active"])
                 self.frames += 1
                 self.frame.advance(t, eps)
 
@@ -250,8 +266,9 @@ class Simulation:
             if not ck.due(self.solver.t, self.eps):
                 return
             ck.advance(self.solver.t, self.eps)
-        self.writer.flush()
-        self.steps_writer.flush()
+        if self.root:
+            self.writer.flush()
+            self.steps_writer.flush()
         meta = {k: s.next for k, s in self._schedules().items()}
         meta.update(vmax=self.vmax, frames=self.frames)
         ckpt.save(self.run_dir, self.solver, meta)
@@ -329,7 +346,7 @@ class Simulation:
 
     def write_summary(self) -> dict:
         s = self.summary()
-        if self.run_dir is not None:
+        if self.run_dir is not None and self.root:
             write_json_atomic(self.run_dir / "summary.json", s)
         return s
 
@@ -385,7 +402,7 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
     cg_its, cg_res, cg_conv = steplog.cg_its, steplog.cg_res, steplog.cg_conv
     dts, courants = steplog.dts, steplog.courants
     counts = solver.counts()
-    nbytes = solver_bytes(solver)
+    nbytes = solver_bytes(getattr(solver, "local", solver))     # one rank's fields across ranks
     s = {
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
         "host": platform.node(), "processor": platform.processor() or platform.machine(), "code": provenance(),
@@ -408,10 +425,13 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,
         # the fullest PPE row of the run against the slots allocated per row (numerics.neighbour_capacity)
         "ppe_row_max": int(drv.get("ppe_row_max", 0)), "ppe_row_slots": solver.ppe.K,
-        "field_bytes": nbytes, "field_bytes_per_particle": nbytes / max(solver.N, 1),
+        "field_bytes": nbytes, "field_bytes_per_particle": nbytes / max(getattr(solver, "local", solver).N, 1),
+        "ranks": getattr(solver, "size", 1),
         "snapshots": len(snaps.frames) if snaps is not None else 0,
         "frames": drv["frames"],
     }
+    if hasattr(solver, "summary_extra"):       # a multi-rank run: halo, cuts, load imbalance
+        s["parallel"] = solver.summary_extra()
     if renderer is not None and renderer.frame_times:
         s["render_ms_per_frame"] = 1e3 * float(np.mean(renderer.frame_times[1:] or renderer.frame_times))
     if render_note:

@@ -75,10 +75,15 @@ class PhaseTimer:
 
 @ti.data_oriented
 class MPSSolver:
-    def __init__(self, case: Case, particles=None, gpu_path: bool | None = None):
+    def __init__(self, case: Case, particles=None, gpu_path: bool | None = None, dist=None):
         """``gpu_path``: None (the default) takes the GPU or CPU settings (parallel CG with per-warp partial sums and
         a residual check every 8 iterations, or the serial small-scene CG) from the arch Taichi runs on; True/False
-        forces them (tests run the GPU path on the CPU).  Taichi must run with the case's precision (ArchError)."""
+        forces them (tests run the GPU path on the CPU).  Taichi must run with the case's precision (ArchError).
+
+        ``dist``: the rank's side of a multi-rank run (taichi_mps/parallel/rank.py), which builds this solver over its
+        zone's particles; then the state has an ``owned`` mask, the CG is the parallel one with Jacobi, and the
+        fluid is never renumbered here (the rank lays out its particles itself)."""
+        self.dist = dist
         self.case = case
         self.arch = check_running(case.precision)
         arch_is_gpu = (self.arch == "cuda") if gpu_path is None else bool(gpu_path)
@@ -94,7 +99,7 @@ class MPSSolver:
         self.f0 = self.lat_pnd.f0
         self.extrapolate_surface = case.surface_pressure == "extrapolated"
         self.state = ParticleState(self.particles, self.real, min_pressure=case.gradient == "pmin",
-                                   surface_acceleration=self.extrapolate_surface)
+                                   surface_acceleration=self.extrapolate_surface, owned=dist is not None)
         self.N = self.state.N
         self.n_fluid = int(np.sum(self.particles.kind == FLUID))   # fluid particles are ids 0 .. n_fluid - 1
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
@@ -103,9 +108,12 @@ class MPSSolver:
                              case.clamp_negative_pressure, case.gradient)
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
-        serial_cg = (not arch_is_gpu) and self.N <= case.cg_serial_below
-        # auto: the additive form on the serial small-scene path, the V-cycle elsewhere (docs/study.md)
+        serial_cg = (not arch_is_gpu) and self.N <= case.cg_serial_below and dist is None
+        # auto: the additive form on the serial small-scene path, the V-cycle elsewhere (docs/study.md); Jacobi
+        # across ranks (the multigrid's coarse levels are not distributed)
         pc = case.preconditioner if case.preconditioner != "auto" else ("additive" if serial_cg else "multigrid")
+        if dist is not None:
+            pc = "jacobi"
         self.motion = case.motion
         self.frame = None                 # the moving tank's frame (taichi_mps/tank.py): only with [motion]
         self.motion_on = self.motion is not None
@@ -125,7 +133,8 @@ class MPSSolver:
                                   if pc in ("multigrid", "additive") else None,
                                   wall_rows=case.wall_rows, wall_divergence=case.wall_divergence,
                                   n_fluid=self.n_fluid,
-                                  staircase=self._staircase(case) if case.wall_divergence == "normal" else None)
+                                  staircase=self._staircase(case) if case.wall_divergence == "normal" else None,
+                                  dist=dist)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
@@ -334,21 +343,43 @@ class MPSSolver:
                 self.state.p[i] = ps  # Dirichlet value of surface (and excluded) particles
 
     # -- 7. pressure gradient -------------------------------------------------------------------------------------------
-    @ti.kernel
     def pressure_gradient(self):
         """acc_i = -1/rho * D/n0 sum_j (p_j + p_i) x_ij / r_ij^2 W(r_ij; re_pnd), eq. (4), for fluid particles
-        (or the p^_i form of Koshizuka et al. 1998, ``numerics.gradient = "pmin"``, the default)."""
+        (or the p^_i form of Koshizuka et al. 1998, ``numerics.gradient = "pmin"``, the default).  Across ranks the
+        lowest acting pressure of the "sum" form is reduced over them between its loop and the gradient's."""
+        if self.dist is not None and self.ops.gradient == "sum":
+            self._pressure_floor()
+            comm = self.dist.comm
+            if self.ops.clamp:
+                self.ops.p_floor_bits[None] = int(comm.allreduce(int(self.ops.p_floor_bits[None]), "min"))
+            else:
+                self.ops.p_floor[None] = float(comm.allreduce(float(self.ops.p_floor[None]), "min"))
+            self._pressure_gradient(0)
+        else:
+            self._pressure_gradient(1)
+
+    @ti.kernel
+    def _pressure_floor(self):
+        self.ops.p_floor_bits[None] = 2147483647
+        self.ops.p_floor[None] = 3.0e38
+        for i in self.state.x:
+            if self.state.kind[i] == FLUID and self.state.active[i] and self.state.owned[i]:
+                self.ops.note_floor(i)
+
+    @ti.kernel
+    def _pressure_gradient(self, floor: ti.template()):
         if ti.static(self.ops.gradient == "pmin"):
             for i in self.state.x:
                 if self.state.kind[i] == FLUID and self.state.active[i]:
                     self.state.pmin[i] = self.grid.min_over_neighbours(i, self.state.x, self.ops.p_term,
                                                                        self.ops.acting_pressure(i))
         if ti.static(self.ops.gradient == "sum"):       # the lowest acting pressure (Operators.p_floor)
-            self.ops.p_floor_bits[None] = 2147483647
-            self.ops.p_floor[None] = 3.0e38
-            for i in self.state.x:
-                if self.state.kind[i] == FLUID and self.state.active[i]:
-                    self.ops.note_floor(i)
+            if ti.static(floor):
+                self.ops.p_floor_bits[None] = 2147483647
+                self.ops.p_floor[None] = 3.0e38
+                for i in self.state.x:
+                    if self.state.kind[i] == FLUID and self.state.active[i]:
+                        self.ops.note_floor(i)
             if ti.static(self.ops.clamp):
                 for _ in range(1):
                     self.ops.p_floor[None] = ti.cast(ti.bit_cast(self.ops.p_floor_bits[None], ti.f32), self.real)
@@ -390,7 +421,10 @@ class MPSSolver:
         self._reduce_acc[None] = 0
         self._reduce_rel[None] = 0
         for i in self.state.v:
-            if self.state.kind[i] == FLUID and self.state.active[i]:
+            mine = 1
+            if ti.static(self.state.has_owned):     # a halo copy: its owner counts it
+                mine = self.state.owned[i]
+            if self.state.kind[i] == FLUID and self.state.active[i] and mine:
                 s = self.state.v[i].norm()
                 du = self.state.v[i]
                 if ti.static(self.motion_on):     # relative to the tank where the fluid is
@@ -434,7 +468,7 @@ class MPSSolver:
             self.move_tank(ti.Matrix(pose.R.tolist()), pose.center.tolist(), pose.d.tolist())
         self.grid.reset_step()
         self.grid.build(self.state.x, self.state.active, phase=0)                         # 1
-        if c.sort_every and self.step_count % c.sort_every == 0 and self.sort_fluid():
+        if c.sort_every and self.dist is None and self.step_count % c.sort_every == 0 and self.sort_fluid():
             self.grid.build(self.state.x, self.state.active, phase=0)
         if self.shifting is not None:        # 1c. particle shifting at x^n, on this grid (moves by << re)
             self.shifting.shift(self.last_rel_speed * dt)     # Galilean: the speed relative to the tank
@@ -521,6 +555,10 @@ class MPSSolver:
         return out
 
     # -- helpers for probes, tests and output -------------------------------------------------------------------------
+    def build_grid(self):
+        """Bucket the particles where they are now (before the first step, after a restore)."""
+        self.grid.build(self.state.x, self.state.active)
+
     def counts(self) -> dict:
         k = self.particles.kind
         return {"fluid": int(np.sum(k == FLUID)), "wall": int(np.sum(k == WALL)), "ghost": int(np.sum(k == GHOST)),

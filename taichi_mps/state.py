@@ -29,7 +29,7 @@ class ParticleState:
     """
 
     def __init__(self, particles: ParticleSet, real=ti.f32, min_pressure: bool = True,
-                 surface_acceleration: bool = False):
+                 surface_acceleration: bool = False, owned: bool = False):
         self.dim = particles.x.shape[1]
         self.N = len(particles.x)
         self.real = real
@@ -46,6 +46,10 @@ class ParticleState:
         self.kind = ti.field(ti.i32, shape=N)               # FLUID / WALL / GHOST
         self.surface = ti.field(ti.i32, shape=N)            # 1 = free-surface particle (Dirichlet p = 0)
         self.active = ti.field(ti.i32, shape=N)             # 0 = excluded (left the domain / non-finite)
+        # 1 = this rank owns the particle (a multi-rank run, taichi_mps/parallel): the others are its halo copies,
+        # left out of every global sum and maximum.  None on one process.
+        self.owned = ti.field(ti.i32, shape=N) if owned else None
+        self.has_owned = bool(owned)        # for ti.static (Taichi scope cannot test ``is None``)
         self.registry = [
             FieldInfo("x", dim, "real", True), FieldInfo("v", dim, "real", True),
             FieldInfo("acc", dim, "real", False), FieldInfo("p", 1, "real", True),

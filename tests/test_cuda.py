@@ -44,3 +44,29 @@ def test_cuda_matches_cpu_past_the_impact():
     win = (t > 2.8) & (t < 3.2)
     assert pa[win].mean() > 0.2 and pa[win].mean() == pytest.approx(pb[win].mean(), rel=0.1)
     assert a.probes["fluid_volume"][-1] == pytest.approx(b.probes["fluid_volume"][-1], rel=5e-3)
+
+
+def test_rank_path_on_cuda_is_the_one_process_step():
+    """The multi-rank solver's own code on CUDA (the owned mask in every reduction, the "sum" gradient's reduced
+    pressure floor, the CG with its per-iteration reductions), as one rank: 30 steps of the 2-D dam break (f64,
+    Jacobi, fixed dt) land where the one-process solver's do, to round-off.  Catches a CUDA-only fault in the rank
+    path (docs/parallel.md); the exchanges themselves need several ranks and run on the CPU (tests/test_parallel.py)."""
+    from taichi_mps.parallel.comm import SerialComm
+    from taichi_mps.parallel.rank import RankSolver
+    from taichi_mps.solver import MPSSolver
+    ti.init(arch=ti.cuda, default_fp=ti.f64, enable_fallback=False, log_level=ti.ERROR)
+    try:
+        case = load_case("dambreak", dim=2, overrides=['numerics.precision="f64"', 'numerics.preconditioner="jacobi"',
+                                                       "numerics.l0=0.04", "numerics.sort_every=0"])
+        one, ranked = MPSSolver(case), RankSolver(case, SerialComm())
+        for s in (one, ranked):
+            s.build_grid()
+        for _ in range(30):
+            a, b = one.step(1e-3), ranked.step(1e-3)
+            assert a.cg.iterations == b.cg.iterations or abs(a.cg.iterations - b.cg.iterations) <= 2
+        x1 = one.state.x.to_numpy()[:one.n_fluid]
+        x2 = ranked.gather_arrays(("x",))["x"][:ranked.nf]
+        assert np.max(np.abs(x1 - x2)) < 1e-9, np.max(np.abs(x1 - x2))
+        assert np.max(np.abs(x1 - one.particles.x[:one.n_fluid])) > 1e-3      # the water moved
+    finally:
+        ti.reset()

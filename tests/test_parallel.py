@@ -1,0 +1,236 @@
+"""Issue #19: one simulation over several MPI ranks (taichi_mps/parallel).  The slabs' arithmetic in-process; the
+runs under ``mpirun`` (mpi4py and mpich come with the test extras), each against a one-process run of the same case
+(``python -m taichi_mps.parallel.agree``: f64, Jacobi on both sides).
+
+The bound.  The two runs differ only in the order of their sums: a rank sums its own rows and the dot products are
+summed per rank, then over the ranks.  Where the flow crosses no threshold that is all: still water on 2 ranks,
+53 steps, pressures within 4e-11 of rho g H, the kinetic energy (of a near-zero value) within 5e-9 of its largest,
+the same CG iterations every step; the 2-D dam break's first 0.1 s (58 steps) within 3e-15 on 2 ranks.  A violent
+flow then carries round-off up through its thresholds (a CG that stops one iteration earlier moves the pressure by
+the CG's tolerance, a surface flag or a collision flips): the one-process run renumbered every step, a pure change
+of summation order, already differs by 1.0 % in kinetic energy and 0.2 % in volume by the impact (docs/parallel.md).
+So the tests hold (a) every probe within BOUND = 1e-7 of its largest magnitude, and the CG iterations within 2 per
+step, over still water and over a violent flow's first 0.1 s, and (b) over a violent flow to the impact (long tier)
+the energies and volume within 3x the renumbering's spread, the arrival at the wall within two probe samples.
+Measured bug sizes (dam break, 2 ranks, first 0.1 s): a halo of 6 l0 instead of 17.3 moves the kinetic energy by
+1.5e-7 at t = 0.016 s (caught by (a)); a CG vector not refreshed on the halo rows leaves the PPE unconverged
+(the run fails).  A dot product counted on two ranks, or a probe summed over the halo copies, doubles a share of it.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_mps.parallel.decomp import SlabDecomposition
+
+ROOT = Path(__file__).resolve().parent.parent
+BOUND = 1e-7
+
+
+def _mpirun():
+    here = Path(sys.executable).parent
+    for name in ("mpirun", "mpiexec"):
+        p = here / name
+        if p.exists():
+            return str(p)
+        w = shutil.which(name)
+        if w:
+            return w
+    return None
+
+
+def _mpi_ok() -> bool:
+    try:
+        import mpi4py  # noqa: F401
+    except ImportError:
+        return False
+    return _mpirun() is not None
+
+
+needs_mpi = pytest.mark.skipif(not _mpi_ok(), reason="needs mpi4py and an MPI launcher (pip install mpi4py mpich)")
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    for k in [k for k in env if k.startswith("PYTEST_XDIST")]:
+        env.pop(k)
+    return env
+
+
+def mpi(n: int, *args, timeout=900):
+    cmd = [_mpirun(), "-n", str(n), sys.executable] + [str(a) for a in args]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=timeout, env=_env())
+    if r.returncode != 0:
+        raise AssertionError(f"exit {r.returncode}: {' '.join(cmd)}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+    return r
+
+
+def agree(tmp_path, n, case, *args, timeout=900):
+    out = tmp_path / f"agree-{case}-{n}.json"
+    mpi(n, "-m", "taichi_mps.parallel.agree", case, *args, "--out", out, timeout=timeout)
+    return json.loads(out.read_text())
+
+
+def check_agreement(res, nf_total):
+    assert res["status"] == ["ok", "ok"], res["status"]
+    assert res["steps"][0] == res["steps"][1]
+    assert res["cg_iterations_max_diff"] <= 2
+    for k, v in res["probes"].items():
+        assert "error" not in v, (k, v)
+        assert v["rel"] <= BOUND, (k, v)
+    par = res["parallel"]
+    # a real decomposition: every rank owns fluid, and the halo does not hand every rank the whole fluid
+    assert par["ranks"] == res["ranks"] and len(par["cuts"]) == res["ranks"] - 1
+    assert min(par["owned_fluid_at_start"]) > 0 and sum(par["owned_fluid_at_start"]) == nf_total, par
+    assert par["zone_fluid_min"] < nf_total, par
+
+
+# -- the slabs ------------------------------------------------------------------------------------------------------
+def test_slab_owner_zone_and_balance():
+    """Cuts on cell boundaries, the owner of a coordinate, the zone (slab + halo), and a balance that equalises the
+    work: catches an off-by-one at a cut (a particle on two owners or none) and a balance that ignores the load."""
+    d = SlabDecomposition(size=4, axis=0, origin=0.0, h=0.1, ncell=40, halo=0.25)
+    assert list(d.cells) == [0, 10, 20, 30, 40]
+    x = np.array([-5.0, 0.0, 0.999999, 1.0, 2.05, 3.9, 7.0, np.nan])
+    assert list(d.owner(x)) == [0, 0, 0, 1, 2, 3, 3, 0]
+    z = d.in_zone(np.array([0.74, 0.76, 1.0, 2.24, 2.26]), 1)     # rank 1 owns [1, 2), zone [0.75, 2.25)
+    assert list(z) == [False, True, True, True, False]
+    # all the work in the first 8 cells: 2 cells per rank there, the last rank takes the empty rest
+    w = np.zeros(40)
+    w[:8] = 1.0
+    cells = d.balance(w)
+    assert list(cells) == [0, 2, 4, 6, 40]
+    owners = d.owner(np.arange(40) * 0.1 + 0.05)
+    d.cells = cells
+    owners = d.owner(np.arange(40) * 0.1 + 0.05)
+    loads = np.bincount(owners, weights=w, minlength=4)
+    assert d.imbalance(loads) == 1.0
+    # no load at all: even cuts; every slab keeps at least one cell
+    assert list(d.balance(np.zeros(40))) == [0, 10, 20, 30, 40]
+    w = np.zeros(40)
+    w[0] = 1.0
+    c = d.balance(w)
+    assert np.all(np.diff(c) >= 1) and c[-1] == 40
+
+
+# -- runs under mpirun ----------------------------------------------------------------------------------------------
+@needs_mpi
+def test_two_ranks_give_one_process_probes_still_water(tmp_path):
+    """2-D still water (1,250 fluid particles, two slabs of 25 l0 with a halo of 17 l0): 2 ranks against one process,
+    every probe within BOUND, the CG iterations within 2 (the issue's CI goal).  The run records its rank count."""
+    res = agree(tmp_path, 2, "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.05")
+    check_agreement(res, 1250)
+    assert res["probes"]["P_bottom"]["scale"] > 0.9 * 1000 * 9.81 * 0.5
+
+
+@needs_mpi
+def test_two_rank_cli_run_folder(tmp_path):
+    """``mpirun -n 2 python -m taichi_mps CASE``: one run folder (rank 0 writes it), summary ``"ranks": 2``, probes
+    and a gathered snapshot of every particle; bad input exits non-zero with one line on one rank."""
+    out = tmp_path / "run"
+    mpi(2, "-m", "taichi_mps", "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.02", "--snapshots",
+        "0.01", "--out", out, "--quiet")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "ok" and s["ranks"] == 2 and s["parallel"]["ranks"] == 2
+    assert s["particles"]["fluid"] == 1250
+    with h5py.File(out / "probes.h5") as f:
+        assert len(f["time"]) >= 2 and np.all(np.asarray(f["P_bottom"])[1:] > 0)
+    snaps = sorted(out.glob("snapshots/*.h5")) or sorted(out.glob("*.h5"))
+    assert snaps
+    r = subprocess.run([_mpirun(), "-n", "2", sys.executable, "-m", "taichi_mps", "hydrostatic", "--l0", "-1"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300, env=_env())
+    assert r.returncode != 0
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, r.stderr
+
+
+@needs_mpi
+@pytest.mark.slow
+def test_four_ranks_still_water(tmp_path):
+    """2-D still water at l0 = 0.01 (5,000 fluid particles) on 4 ranks: slabs narrower than the halo, so a rank's
+    halo reaches past its neighbour's slab."""
+    check_agreement(agree(tmp_path, 4, "hydrostatic", "--dim", "2", "--l0", "0.01", "--t-end", "0.05"), 5000)
+
+
+@needs_mpi
+@pytest.mark.slow
+@pytest.mark.parametrize("case,n", [("martin_moyce", 2), ("dambreak", 2), ("dambreak", 4)])
+def test_ranks_violent_flow_first_steps(tmp_path, case, n):
+    """The column collapse and the 2-D dam break over their first 0.1 s: the water runs across the cuts and
+    particles migrate, and no threshold has flipped yet, so N ranks give the one process's probes within BOUND."""
+    res = agree(tmp_path, n, case, "--dim", "2", "--t-end", "0.1", "--balance-every", "10")
+    check_agreement(res, res["parallel"]["fluid_total"])
+
+
+@needs_mpi
+@pytest.mark.long
+@pytest.mark.parametrize("n", [2, 4])
+def test_ranks_dambreak_to_impact(tmp_path, n):
+    """The 2-D dam break (Buchner's tank) to t = 0.7 s, past the water's arrival at the far wall (t* = 2.7), with
+    the load balance moving the cuts: the arrival time within two probe samples, the energies and the volume within
+    3x the spread that renumbering the one process alone gives (measured: 2 ranks 8.7e-5 of the kinetic energy's
+    peak, 4 ranks 3.6e-3, renumbering 1.0e-2)."""
+    res = agree(tmp_path, n, "dambreak", "--dim", "2", "--t-end", "0.7", "--balance-every", "20", "--reorder",
+                timeout=3000)
+    assert res["status"] == ["ok", "ok"] and res["reorder"]["status"] == "ok"
+    for k in ("kinetic_energy", "potential_energy", "fluid_volume"):
+        spread = res["reorder"]["probes"][k]["rel"]
+        assert res["probes"][k]["rel"] <= 3 * spread + BOUND, (k, res["probes"][k], spread)
+    assert abs(res["arrival_samples"][0] - res["arrival_samples"][1]) <= 2, res["arrival_samples"]
+    assert res["probes"]["P1"]["scale"] > 1000.0
+    mean_many, mean_one = res["cg_iterations_mean"]
+    assert abs(mean_many - mean_one) <= 0.05 * mean_one
+
+
+@needs_mpi
+@pytest.mark.slow
+def test_checkpoint_on_two_ranks_resumes_on_one_and_four(tmp_path):
+    """A checkpoint written on 2 ranks is one whole-scene file: resumed on 1 and on 4 ranks, both continue as the
+    uninterrupted one-process run (within BOUND)."""
+    base = ["-m", "taichi_mps", "hydrostatic", "--dim", "2", "--l0", "0.02", "--precision", "f64",
+            "--set", 'numerics.preconditioner="jacobi"', "--quiet"]
+    full = tmp_path / "full"
+    mpi(1, *base, "--t-end", "0.04", "--out", full)
+    ref = _series(full / "probes.h5")
+    for n in (1, 4):
+        part = tmp_path / f"part{n}"      # the same t_end (it sets the last steps' dt), stopped after 10 steps
+        mpi(2, *base, "--t-end", "0.04", "--max-steps", "10", "--checkpoint-every", "10steps", "--out", part)
+        mpi(n, "-m", "taichi_mps", "--resume", part, "--t-end", "0.04", "--quiet")
+        got = _series(part / "probes.h5")
+        assert len(got["time"]) == len(ref["time"])
+        for k in ref:
+            scale = max(np.max(np.abs(ref[k])), 1e-300)
+            assert np.max(np.abs(got[k] - ref[k])) <= BOUND * scale, k
+        s = json.loads((part / "summary.json").read_text())
+        assert s["ranks"] == n and s["status"] == "ok"
+
+
+def _series(path):
+    with h5py.File(path) as f:
+        return {k: np.asarray(f[k]) for k in f.keys()}
+
+
+def test_halo_rows_gather_scatter_and_plan_guard(ti32):
+    """The CG's halo-row refresh on one rank (the stand-in's all-to-all hands each part back): the rows a plan sends
+    land in the rows it receives; a plan naming a row outside the field is refused on the host (the kernels index
+    the field with it unchecked)."""
+    import taichi as ti
+    from taichi_mps.parallel.comm import SerialComm
+    from taichi_mps.parallel.rank import HaloRows
+    f = ti.field(ti.f32, shape=10)
+    f.from_numpy(np.arange(10, dtype=np.float32))
+    h = HaloRows(SerialComm(), 10, ti.f32)
+    h.set_plan([np.array([1, 2, 3])], [np.array([7, 8, 9])])
+    h.exchange(f)
+    assert list(f.to_numpy()) == [0, 1, 2, 3, 4, 5, 6, 1, 2, 3]
+    with pytest.raises(IndexError):
+        h.set_plan([np.array([1, 10])], [np.array([0, 1])])
+    with pytest.raises(IndexError):
+        h.set_plan([np.array([1])], [np.array([-1])])
