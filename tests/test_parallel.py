@@ -124,26 +124,28 @@ def test_slab_owner_zone_and_balance():
 @needs_mpi
 def test_two_ranks_give_one_process_probes_still_water(tmp_path):
     """2-D still water (1,250 fluid particles, two slabs of 25 l0 with a halo of 17 l0): 2 ranks against one process,
-    every probe within BOUND, the CG iterations within 2 (the issue's CI goal).  The run records its rank count."""
-    res = agree(tmp_path, 2, "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.05")
+    every probe within BOUND, the CG iterations within 2 (the issue's CI goal).  The 2-rank run writes one run folder
+    from rank 0: summary ``"ranks": 2``, the probes, and snapshots of every particle gathered from both ranks."""
+    out = tmp_path / "run"
+    res = agree(tmp_path, 2, "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.05", "--run-dir", out,
+                "--snapshots", "0.025")
     check_agreement(res, 1250)
     assert res["probes"]["P_bottom"]["scale"] > 0.9 * 1000 * 9.81 * 0.5
-
-
-@needs_mpi
-def test_two_rank_cli_run_folder(tmp_path):
-    """``mpirun -n 2 python -m taichi_mps CASE``: one run folder (rank 0 writes it), summary ``"ranks": 2``, probes
-    and a gathered snapshot of every particle; bad input exits non-zero with one line on one rank."""
-    out = tmp_path / "run"
-    mpi(2, "-m", "taichi_mps", "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.02", "--snapshots",
-        "0.01", "--out", out, "--quiet")
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "ok" and s["ranks"] == 2 and s["parallel"]["ranks"] == 2
-    assert s["particles"]["fluid"] == 1250
+    assert s["particles"]["fluid"] == 1250 and s["snapshots"] >= 2
     with h5py.File(out / "probes.h5") as f:
-        assert len(f["time"]) >= 2 and np.all(np.asarray(f["P_bottom"])[1:] > 0)
-    snaps = sorted(out.glob("snapshots/*.h5")) or sorted(out.glob("*.h5"))
-    assert snaps
+        p = np.asarray(f["P_bottom"])
+        assert len(p) >= 2 and np.all(p[1:] > 0.9 * 1000 * 9.81 * 0.5)
+    snaps = sorted((out / "snapshots").glob("*.h5"))
+    assert len(snaps) >= 2
+    with h5py.File(snaps[-1]) as f:          # the default snapshot kinds: every fluid particle, from both ranks
+        x = np.asarray(f["x"])
+        assert len(x) == 1250 and np.all(np.isfinite(x)) and x[:, 0].min() < 0.2 and x[:, 0].max() > 0.8
+
+@needs_mpi
+def test_bad_input_on_two_ranks_is_one_line():
+    """Bad input under mpirun: rank 0 alone prints the one-line error, every rank exits non-zero."""
     r = subprocess.run([_mpirun(), "-n", "2", sys.executable, "-m", "taichi_mps", "hydrostatic", "--l0", "-1"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300, env=_env())
     assert r.returncode != 0

@@ -42,6 +42,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", required=True)
     ap.add_argument("--balance-every", type=int, default=50)
+    ap.add_argument("--run-dir", help="the N-rank run writes its run folder here (summary, probes, snapshots)")
+    ap.add_argument("--snapshots", type=float, help="with --run-dir: snapshot interval (s)")
     ap.add_argument("--reorder", action="store_true",
                     help="also run the one process with its fluid renumbered every step (numerics.sort_every = 1): "
                          "a pure change of summation order, the solver's own sensitivity to round-off")
@@ -54,13 +56,17 @@ def main(argv=None) -> int:
                              f"numerics.t_end={args.t_end!r}"]
     if args.l0:
         sets.append(f"numerics.l0={args.l0!r}")
+    if args.snapshots:
+        sets.append(f"output.snapshot_interval={args.snapshots!r}")
     case = load_case(args.case, dim=args.dim, overrides=sets)
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.ERROR, cpu_max_num_threads=1)
     from ..simulation import Simulation
+    from pathlib import Path
     from . import rank as rank_mod
     rank_mod.BALANCE_EVERY = args.balance_every
-    sim = Simulation(case, None, log=lambda *a: None, comm=comm)
+    run_dir = Path(args.run_dir) if args.run_dir else None
+    sim = Simulation(case, run_dir, log=lambda *a: None, comm=comm)
     many = sim.run()
     extra = sim.solver.summary_extra() if comm.size > 1 else {}
     its_many = np.asarray(sim.steplog.cg_its)

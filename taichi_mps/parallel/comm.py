@@ -32,6 +32,9 @@ class SerialComm:
     def alltoall(self, objs):
         return list(objs)
 
+    def alltoallv(self, sendbuf, send_counts, recv_counts):
+        return np.array(sendbuf, copy=True)
+
     def barrier(self):
         pass
 
@@ -69,6 +72,13 @@ class MPIComm:
 
     def alltoall(self, objs):
         return self.c.alltoall(list(objs))
+
+    def alltoallv(self, sendbuf, send_counts, recv_counts):
+        """One numpy buffer to all ranks, ``send_counts[r]`` items to rank r (in rank order), without pickling."""
+        sendbuf = np.ascontiguousarray(sendbuf)
+        recvbuf = np.empty(int(np.sum(recv_counts)), sendbuf.dtype)
+        self.c.Alltoallv([sendbuf, list(map(int, send_counts))], [recvbuf, list(map(int, recv_counts))])
+        return recvbuf
 
     def barrier(self):
         self.c.Barrier()

@@ -94,9 +94,7 @@ class HaloRows:
         out = np.zeros(len(self.send_idx), self.np_real)
         if len(out):
             self._gather(field, self.send_idx, out)
-        parts = np.split(out, np.cumsum(self.send_counts)[:-1])
-        got = self.comm.alltoall(parts)
-        vals = np.ascontiguousarray(np.concatenate(got).astype(self.np_real)) if got else np.zeros(0, self.np_real)
+        vals = self.comm.alltoallv(out, self.send_counts, self.recv_counts)
         if len(vals):
             self._scatter(field, self.recv_idx, vals)
 
