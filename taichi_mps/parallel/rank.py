@@ -211,10 +211,7 @@ class RankSolver:
             info = self.local.step(dt)
         except SimulationError as e:
             err = str(e)
-        errs = self.comm.allgather(err)
-        first = next((e for e in errs if e), None)
-        if first is not None:
-            raise SimulationError(first)
+        self._agree(err)
         loc = self.local
         vmax, amax, rel = self.comm.allreduce(np.array([info.max_speed, loc.last_amax, loc.last_rel_speed]), "max")
         loc.last_vmax, loc.last_amax, loc.last_rel_speed = float(vmax), float(amax), float(rel)
@@ -308,9 +305,9 @@ class RankSolver:
         f_idx = np.nonzero(fl)[0]
         order = np.lexsort((gids[f_idx], ~owned[f_idx]))     # owned first, then by global id
         f_idx = f_idx[order]
-        if len(f_idx) > self.cap_f:
-            raise SimulationError(f"rank {self.rank}: its zone holds {len(f_idx)} fluid particles, more than its "
-                                  f"{self.cap_f} slots; run on fewer ranks (or this flow gathers in one slab)")
+        self._agree(None if len(f_idx) <= self.cap_f else
+                    f"rank {self.rank}: its zone holds {len(f_idx)} fluid particles, more than its {self.cap_f} "
+                    "slots; run on fewer ranks (or this flow gathers in one slab)")
         w_idx = np.nonzero(~fl)[0]
         slot = np.empty(len(gids), np.int64)
         slot[f_idx] = np.arange(len(f_idx))
@@ -346,12 +343,14 @@ class RankSolver:
         own_rows = np.nonzero(self.owned & (np.arange(self.n_local) < self.rows_local))[0]
         og = self.gid[own_rows]
         srt = np.argsort(og)
-        self.send_rows = []
+        self.send_rows, bad = [], None
         for r, want in enumerate(wanted):
             pos = np.searchsorted(og[srt], want)
             if len(want) and (np.any(pos >= len(og)) or np.any(og[srt][np.minimum(pos, len(og) - 1)] != want)):
-                raise SimulationError(f"rank {self.rank}: rank {r} asked for rows it does not own (halo plan)")
-            self.send_rows.append(own_rows[srt[pos]] if len(want) else np.zeros(0, np.int64))
+                bad = f"rank {self.rank}: rank {r} asked for rows it does not own (halo plan)"
+                pos = np.zeros(0, np.int64)
+            self.send_rows.append(own_rows[srt[pos]] if len(pos) else np.zeros(0, np.int64))
+        self._agree(bad)
         self.halo_rows.set_plan(self.send_rows, self.recv_rows)
         # global counts: the excluded particles, the ranks' loads
         own_work = float(np.sum(WORK[self.local.state.kind_np[self.owned & act]]))
@@ -369,6 +368,14 @@ class RankSolver:
         self.imbalance_sum += imb
         self.refreshes += 1
         self.local.grid.n_excluded[None] = 0
+
+    def _agree(self, error: str | None):
+        """Every rank learns whether any rank met ``error``; then all raise the first one (no rank is left waiting
+        in a collective the failing one never reaches)."""
+        errs = self.comm.allgather(error)
+        first = next((e for e in errs if e), None)
+        if first is not None:
+            raise SimulationError(first)
 
     # -- gathered outputs ------------------------------------------------------------------------------------------
     def gather_arrays(self, names=None) -> dict | None:

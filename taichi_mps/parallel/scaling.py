@@ -1,8 +1,8 @@
 """Strong and weak scaling of a multi-rank run: ``python -m taichi_mps.parallel.scaling CASE --ranks 1,2,4 ...``
 
-Each point is a separate ``mpirun -n R python -m taichi_mps CASE`` run to ``--steps`` steps (``numerics.t_end`` large
-enough), read back from its ``summary.json``: ms per step after the first (compilation) step, wall seconds per
-simulated second, CG iterations, the ranks' load imbalance.
+Each point is a separate ``mpirun -n R python -m taichi_mps CASE --max-steps N`` run, read back from its
+``summary.json``: ms per step after the first (compilation) step, wall seconds per simulated second at that rate, CG
+iterations, the ranks' load imbalance and their time in the exchanges.
 
 * strong: the same case (``--l0``) on every rank count; speed-up = t(1) / t(R), efficiency = speed-up / R.
 * weak (``--weak``): the particle count grows with R: l0(R) = l0 / R^(1/D), efficiency = t(1) / t(R).
@@ -32,7 +32,9 @@ def run_point(case, ranks, l0, steps, arch, dim, sets, mpirun, workdir):
     sim_s = s["t"]
     return {"ranks": ranks, "l0": l0, "particles": s["particles"]["total"], "fluid": s["particles"]["fluid"],
             "steps": s["steps"], "ms_per_step": s["time_per_step_ms_after_first"],
-            "wall_s_per_sim_s": s["loop_time_s"] / sim_s if sim_s > 0 else None,
+            # the steps after the first (its JIT compilation left out), per simulated second
+            "wall_s_per_sim_s": (s["time_per_step_ms_after_first"] * 1e-3 * s["steps"] / sim_s) if sim_s > 0 else None,
+            "t": sim_s,
             "cg_iterations_mean": s["cg_iterations_mean"],
             "imbalance_max": s.get("parallel", {}).get("imbalance_max", 1.0),
             "exchange_s": s.get("parallel", {}).get("exchange_s"), "loop_s": s["loop_time_s"],
