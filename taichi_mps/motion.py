@@ -188,11 +188,13 @@ class Table(_Kinematics):
     _ma: np.ndarray = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "_m", _clamped_spline_m(np.asarray(self.times, float),
-                                                         np.asarray(self.table, float)))
+        # the rows as arrays once (a pose is evaluated every step, and thousands of times for the bounds)
+        object.__setattr__(self, "_t", np.asarray(self.times, float))
+        object.__setattr__(self, "_y", np.asarray(self.table, float))
+        object.__setattr__(self, "_m", _clamped_spline_m(self._t, self._y))
         if self.angles:
-            object.__setattr__(self, "_ma", _clamped_spline_m(np.asarray(self.times, float),
-                                                              np.asarray(self.angles, float)))
+            object.__setattr__(self, "_a", np.asarray(self.angles, float))
+            object.__setattr__(self, "_ma", _clamped_spline_m(self._t, self._a))
 
     @property
     def rotates(self) -> bool:
@@ -200,7 +202,7 @@ class Table(_Kinematics):
 
     def angle(self, t, deriv=0) -> float:
         """The orientation's angle (rad) at t and its derivatives, through the same clamped spline as the rows."""
-        return float(self._spline(t, deriv, np.asarray(self.angles, float), self._ma)) if self.angles else 0.0
+        return float(self._spline(t, deriv, self._a, self._ma)) if self.angles else 0.0
 
     def pose(self, t) -> Pose:
         ps = super().pose(t)
@@ -216,16 +218,16 @@ class Table(_Kinematics):
             return super().bounds(lo, hi, t_end)
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         corners = _box_corners(lo, hi, self.dim)
-        ts = np.linspace(self.times[0], self.times[-1], min(100 * len(self.times), 20000))
+        ts = np.linspace(self.times[0], self.times[-1], min(4 * len(self.times), 4000))
         pts = np.concatenate([self.transform(corners, t) for t in ts])
         pad = 0.02 * (hi - lo)           # the spline between the samples
         return np.minimum(lo, pts.min(axis=0) - pad), np.maximum(hi, pts.max(axis=0) + pad)
 
     def _at(self, t, deriv):
-        return np.asarray(self._spline(t, deriv, np.asarray(self.table, float), self._m), float)
+        return np.asarray(self._spline(t, deriv, self._y, self._m), float)
 
     def _spline(self, t, deriv, y, m):
-        ts = np.asarray(self.times, float)
+        ts = self._t
         if t <= ts[0] or t >= ts[-1]:     # at rest at the first / last row outside the table
             return np.asarray(y[0] if t <= ts[0] else y[-1], float).copy() if deriv == 0 else np.zeros_like(y[0])
         k = int(np.searchsorted(ts, t) - 1)
