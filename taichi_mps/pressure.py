@@ -38,8 +38,6 @@ from .geometry import GHOST, WALL
 from .operators import weight
 from .reduce import PartialSums
 
-PRECONDITIONER_INLINE = {"jacobi": True, "multigrid": False, "additive": False}
-
 
 @dataclass
 class SolveStats:
@@ -77,8 +75,8 @@ class PressureSolver:
         # ``dist.exchange_rows(field)`` refreshes the halo rows of a CG vector from their owners; state.owned masks
         # the halo rows out of every sum.  None on one process.
         self.dist = dist
-        if dist is not None and (serial or not PRECONDITIONER_INLINE.get(preconditioner, False)):
-            raise ValueError("a multi-rank PPE needs the parallel CG with an inline preconditioner (jacobi)")
+        if dist is not None and serial:
+            raise ValueError("a multi-rank PPE needs the parallel CG")
         N, real = state.N, state.real
         self.N = N
         self.rows = rows = ppe_rows(state.kind_np)
@@ -412,11 +410,14 @@ class PressureSolver:
         summed over the ranks before the kernel that uses it (the same arithmetic as one process, in another
         summation order)."""
         comm = self.dist.comm
+        inline = self.pc.inline
         for k in range(n):
             self.dist.exchange_rows(self.d)
             self._cg_matvec()
             self.pq[None] = comm.allreduce(float(self.pq[None]))
             self._cg_update(1)
+            if not inline:          # the rank's block of the preconditioner (precond/multigrid.py), and its r.z
+                self.pc.apply()
             rz, rr = comm.allreduce(np.array([self.rz_new[None], self.rr[None]]))
             self.rz_new[None], self.rr[None] = float(rz), float(rr)
             self._cg_direction()
@@ -462,6 +463,8 @@ class PressureSolver:
             return 0, 0.0, 0.0
         if not self.pc.inline:
             self.pc.apply()
+            if self.dist is not None:
+                self.rz_new[None] = float(self.dist.comm.allreduce(float(self.rz_new[None])))
             self._direction_from_z()
         target = (self.tol ** 2) * bb
         it = 0

@@ -81,8 +81,9 @@ class MPSSolver:
         forces them (tests run the GPU path on the CPU).  Taichi must run with the case's precision (ArchError).
 
         ``dist``: the rank's side of a multi-rank run (taichi_mps/parallel/rank.py), which builds this solver over its
-        zone's particles; then the state has an ``owned`` mask, the CG is the parallel one with Jacobi, and the
-        fluid is never renumbered here (the rank lays out its particles itself)."""
+        zone's particles; then the state has an ``owned`` mask, the CG is the parallel one (a multigrid
+        preconditioner acts on the rank's own rows), and the fluid is never renumbered here (the rank lays out its
+        particles itself)."""
         self.dist = dist
         self.case = case
         self.arch = check_running(case.precision)
@@ -109,11 +110,9 @@ class MPSSolver:
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         check = case.cg_check_every or (8 if arch_is_gpu else 1)
         serial_cg = (not arch_is_gpu) and self.N <= case.cg_serial_below and dist is None
-        # auto: the additive form on the serial small-scene path, the V-cycle elsewhere (docs/study.md); Jacobi
-        # across ranks (the multigrid's coarse levels are not distributed)
+        # auto: the additive form on the serial small-scene path, the V-cycle elsewhere (docs/study.md); across
+        # ranks the multigrid is a block preconditioner, one block per rank (precond/multigrid.py)
         pc = case.preconditioner if case.preconditioner != "auto" else ("additive" if serial_cg else "multigrid")
-        if dist is not None:
-            pc = "jacobi"
         self.motion = case.motion
         self.frame = None                 # the moving tank's frame (taichi_mps/tank.py): only with [motion]
         self.motion_on = self.motion is not None

@@ -193,6 +193,26 @@ def test_ranks_dambreak_to_impact(tmp_path, n):
 
 @needs_mpi
 @pytest.mark.slow
+def test_block_multigrid_across_ranks(tmp_path):
+    """The default preconditioner across ranks: the V-cycle acts on each rank's own rows (a block preconditioner),
+    so the CG takes other iterations than on one process but solves the same system to the same tolerance: still
+    water on 2 ranks gives the one process's pressures within 10 cg_tol of rho g H (the solves' own accuracy), and
+    a few times fewer iterations than Jacobi.  Catches a block that leaks halo rows into the cycle (a preconditioner
+    that is not symmetric breaks the CG: no convergence, or a wrong pressure)."""
+    res = agree(tmp_path, 2, "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.05",
+                "--preconditioner", "multigrid")
+    assert res["status"] == ["ok", "ok"] and res["steps"][0] == res["steps"][1]
+    rho_g_h = 1000 * 9.81 * 0.5
+    for k in ("P_bottom", "P_side_low", "P_side_mid"):
+        assert res["probes"][k]["max_abs_diff"] <= 10 * 1e-6 * rho_g_h, (k, res["probes"][k])
+    jac = agree(tmp_path, 2, "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.05")
+    mg_many, mg_one = res["cg_iterations_mean"]
+    assert mg_many < 0.5 * jac["cg_iterations_mean"][0], (res["cg_iterations_mean"], jac["cg_iterations_mean"])
+    assert mg_many < 2.0 * mg_one + 2
+
+
+@needs_mpi
+@pytest.mark.slow
 def test_checkpoint_on_two_ranks_resumes_on_one_and_four(tmp_path):
     """A checkpoint written on 2 ranks is one whole-scene file: resumed on 1 and on 4 ranks, both continue as the
     uninterrupted one-process run (within BOUND)."""

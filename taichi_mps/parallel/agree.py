@@ -1,7 +1,8 @@
 """Do N ranks give the answers of one process?  ``mpirun -n N python -m taichi_mps.parallel.agree CASE [options]``
 
 Runs the case on the N ranks (in memory), then once more on rank 0 alone as a plain one-process run, both in f64 with
-the Jacobi preconditioner (what a multi-rank run takes), and writes to ``--out`` (JSON): per probe the largest
+the Jacobi preconditioner (the one preconditioner that is the same on N ranks as on one; ``--preconditioner``
+picks another), and writes to ``--out`` (JSON): per probe the largest
 difference between the two histories, absolute and relative to the probe's largest magnitude, the CG iterations'
 largest difference per step, and the step counts.
 
@@ -42,6 +43,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", required=True)
     ap.add_argument("--balance-every", type=int, default=50)
+    ap.add_argument("--preconditioner", default="jacobi", choices=["jacobi", "multigrid", "additive"],
+                    help="on both sides (jacobi: the same iteration on N ranks as on one; the multigrids act per "
+                         "rank block across ranks)")
     ap.add_argument("--run-dir", help="the N-rank run writes its run folder here (summary, probes, snapshots)")
     ap.add_argument("--snapshots", type=float, help="with --run-dir: snapshot interval (s)")
     ap.add_argument("--reorder", action="store_true",
@@ -52,7 +56,7 @@ def main(argv=None) -> int:
     from ..config import load_case
     from .comm import SerialComm, world
     comm = world()
-    sets = list(args.set) + ['numerics.precision="f64"', 'numerics.preconditioner="jacobi"',
+    sets = list(args.set) + ['numerics.precision="f64"', f'numerics.preconditioner="{args.preconditioner}"',
                              f"numerics.t_end={args.t_end!r}"]
     if args.l0:
         sets.append(f"numerics.l0={args.l0!r}")

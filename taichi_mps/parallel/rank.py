@@ -14,8 +14,9 @@ as long as every particle within the reach of the operators that made them is in
 neighbour operator of the step (shifting, viscosity, collision, PND and surface, the PPE row, the ghost interpolation),
 so W is their sum plus a margin for the step's motion (``halo_width``), and the owned particles -- the ones the step is
 for -- see exactly what they would see on one process.  Only two things cannot be made local: the PPE's CG, whose
-direction vector is refreshed on the halo rows from their owners before every matrix product (``exchange_rows``)
-and whose dot products are summed over the ranks, and the step's global numbers (max speed, the "sum" gradient's
+direction vector is refreshed on the halo rows from their owners before every matrix product (``exchange_rows``),
+whose dot products are summed over the ranks and whose multigrid acts on the rank's own rows (a block
+preconditioner, precond/multigrid.py), and the step's global numbers (max speed, the "sum" gradient's
 pressure floor, failures), reduced over the ranks.  After the step, ``refresh`` sends each owned particle to every
 rank whose zone holds it (its new owner included: migration and halo are one exchange) and lays the zone out again.
 """
@@ -52,12 +53,6 @@ def halo_width(case) -> float:
     w += re_l                                      # the PPE row (its neighbours' flags, n*, u*)
     w += max(re_p, re_l)                           # ghost and wall-strategy reads of the rows' pressures
     return w + max(MOTION_MARGIN, case.max_courant) * l0
-
-
-def _check_case(case, size: int):
-    if case.preconditioner in ("multigrid", "additive") and size > 1:
-        raise CaseError(f"numerics.preconditioner = \"{case.preconditioner}\" does not run across ranks yet; use "
-                        "\"auto\" or \"jacobi\" (Jacobi is what a multi-rank run takes)")
 
 
 @ti.data_oriented
@@ -103,7 +98,6 @@ class RankSolver:
     """What ``Simulation`` needs of a solver, over ``comm.size`` ranks.  ``local`` is this rank's ``MPSSolver``."""
 
     def __init__(self, case, comm, balance_every: int | None = None, balance_threshold: float | None = None):
-        _check_case(case, comm.size)
         self.case, self.comm = case, comm
         self.rank, self.size = comm.rank, comm.size
         self.particles = g = build_particles(case)

@@ -120,6 +120,17 @@ class CellMultigrid:
         return cI
 
     @ti.func
+    def _on(self, i):
+        """Row i takes part in the cycle: an unknown, and (across ranks) this rank's own row.  Across ranks the
+        cycle is then a block preconditioner, one block per rank: the halo rows are left out of the aggregates,
+        of the couplings and of every sweep (their y stays 0), so M = diag(M_rank) stays symmetric positive
+        definite; the CG refreshes the halo rows of its direction from their owners as with Jacobi."""
+        on = self.ppe.unknown[i]
+        if ti.static(self.ppe.s.has_owned):
+            on = on * self.ppe.s.owned[i]
+        return on
+
+    @ti.func
     def _sweep_from_zero(self, l: ti.template(), I, b):
         """One damped-Jacobi sweep from zero on cell I of level l for right-hand side b: omega b / D_I (0 for an
         empty cell)."""
@@ -153,10 +164,14 @@ class CellMultigrid:
             ci = self._coord(0, I)
             for k in range(start[I], start[I + 1]):
                 i = members[k]
-                if i < self.ppe.rows and self.ppe.unknown[i]:
+                if i < self.ppe.rows and self._on(i):
                     v[self.center] += self.ppe.diag[i]
                     for m in range(self.ppe.cnt[i]):
-                        J = cell[self.ppe.col[m, i]]
+                        j = self.ppe.col[m, i]
+                        J = cell[j]
+                        if ti.static(self.ppe.s.has_owned):      # a halo column: another rank's block
+                            if not self.ppe.s.owned[j]:
+                                J = -1
                         if J >= 0:
                             off = self._coord(0, J) - ci
                             if ti.max(off.max(), -off.min()) <= 1:    # always, for a column found on this grid
@@ -190,17 +205,17 @@ class CellMultigrid:
         if ti.static(self.additive):
             for i in range(self.ppe.rows):      # the residual itself restricted: sum over each cell
                 I = cell[i]
-                if self.ppe.unknown[i] and I >= 0:
+                if self._on(i) and I >= 0:
                     b0[I] += self.ppe.r[i]
         else:
             for i in range(self.ppe.rows):      # pre-smoothing from zero
                 yi = ti.cast(0.0, self.real)
-                if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
+                if self._on(i) and self.ppe.diag[i] > 0:
                     yi = self.omega * self.ppe.r[i] / self.ppe.diag[i]
                 self.y[i] = yi
             for i in range(self.ppe.rows):      # restriction of its residual: sum over each cell
                 I = cell[i]
-                if self.ppe.unknown[i] and I >= 0:
+                if self._on(i) and I >= 0:
                     b0[I] += self.ppe.r[i] - self.ppe._apply(i, self.y)
         if ti.static(self.L > 1):
             for I in range(self.sizes[0]):          # the cells pre-smoothed (coarser levels: in the loop above them)
@@ -250,7 +265,7 @@ class CellMultigrid:
             for i in range(self.ppe.rows):      # Jacobi plus the cells' correction, and r.z
                 zi = ti.cast(0.0, self.real)
                 I = cell[i]
-                if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
+                if self._on(i) and self.ppe.diag[i] > 0:
                     ri = self.ppe.r[i]
                     zi = ri / self.ppe.diag[i]
                     if I >= 0:
@@ -260,11 +275,11 @@ class CellMultigrid:
         else:
             for i in range(self.ppe.rows):      # prolongation of the cells' correction
                 I = cell[i]
-                if self.ppe.unknown[i] and I >= 0:
+                if self._on(i) and I >= 0:
                     self.y[i] += self.alpha * e0[I]
             for i in range(self.ppe.rows):      # post-smoothing, and r.z
                 zi = ti.cast(0.0, self.real)
-                if self.ppe.unknown[i] and self.ppe.diag[i] > 0:
+                if self._on(i) and self.ppe.diag[i] > 0:
                     ri = self.ppe.r[i]
                     zi = self.y[i] + self.omega * (ri - self.ppe._apply(i, self.y)) / self.ppe.diag[i]
                     self.ppe._add(self.ppe.rz_new, 0, i, ti.cast(ri, ti.f64) * zi)
