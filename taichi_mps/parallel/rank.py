@@ -143,38 +143,14 @@ class RankSolver:
         self.zone_fluid_max = 0           # the most fluid particles (owned + halo) one rank's zone held
         self._scatter_global(self._initial_arrays())
 
-    # -- what Simulation reads -----------------------------------------------------------------------------------
-    @property
-    def t(self):
-        return self.local.t
+    # -- what Simulation reads ---------------------------------------------------------------------------------
+    # the local solver's clock, timer, PPE, lattice constants and tank motion (the same on every rank)
+    _LOCAL = ("t", "step_count", "timer", "ppe", "n0", "lat_lap", "motion", "x0")
 
-    @property
-    def step_count(self):
-        return self.local.step_count
-
-    @property
-    def timer(self):
-        return self.local.timer
-
-    @property
-    def ppe(self):
-        return self.local.ppe
-
-    @property
-    def n0(self):
-        return self.local.n0
-
-    @property
-    def lat_lap(self):
-        return self.local.lat_lap
-
-    @property
-    def motion(self):
-        return self.local.motion
-
-    @property
-    def x0(self):
-        return self.local.x0
+    def __getattr__(self, name):
+        if name in RankSolver._LOCAL:
+            return getattr(self.local, name)
+        raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
 
     @property
     def excluded(self) -> int:
