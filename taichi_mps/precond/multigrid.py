@@ -164,7 +164,10 @@ class CellMultigrid:
             ci = self._coord(0, I)
             for k in range(start[I], start[I + 1]):
                 i = members[k]
-                if i < self.ppe.rows and self._on(i):
+                on = 0
+                if i < self.ppe.rows:          # (Taichi evaluates both sides of an "and": test the index first)
+                    on = self._on(i)
+                if on:
                     v[self.center] += self.ppe.diag[i]
                     for m in range(self.ppe.cnt[i]):
                         j = self.ppe.col[m, i]
