@@ -531,7 +531,7 @@ class PressureSolver:
         stats = self.cg()
         for _ in range(self.release_passes):   # numerics.negative_pressure = "release": water holds no tension
             released = self._release_tension()
-            if self.dist is not None:           # every rank takes the same decision (halo rows count on theirs too)
+            if self.dist is not None:           # every rank takes the same decision (each counts its own rows)
                 released = self.dist.comm.allreduce(int(released))
             if released == 0:
                 break
