@@ -41,11 +41,11 @@ def test_translating_tank_has_no_rotation_state(ti32):
 
 @pytest.mark.slow
 def test_no_pressure_probe_no_pressure_kernel(ti32):
-    before = _compiled(ProbeSet._pressure)
+    before = _compiled(ProbeSet._pressure_sums)
     run_case(load_case("martin_moyce", overrides=["numerics.l0=0.04"]), None, max_steps=2)   # front only
-    assert _compiled(ProbeSet._pressure) == before
+    assert _compiled(ProbeSet._pressure_sums) == before
     run_case(load_case("hydrostatic", overrides=["numerics.l0=0.05"]), None, max_steps=2)    # P_bottom
-    assert _compiled(ProbeSet._pressure) == before + 1
+    assert _compiled(ProbeSet._pressure_sums) == before + 1
 
 
 def test_memory_grows_with_the_scene(ti32):
