@@ -40,6 +40,12 @@ class LatticeDivergence:
     def update(self):
         """Before an assembly (the grid is built at the positions the divergence is taken at)."""
 
+    def invalidate(self):
+        """The solid particles changed (a rank's layout): nothing to recompute here."""
+
+    def set_staircase(self, flags):
+        """Nothing: eq. (5) everywhere."""
+
     @ti.func
     def term(self, i, j, xij, r):
         return self.ops.div_v_term(i, j, xij, r)
@@ -66,6 +72,16 @@ class NormalDivergence(LatticeDivergence):
                 raise ValueError(f"staircase: {len(staircase)} flags for {self.n_solid} solid particles")
             self._staircase = ti.field(ti.u8, shape=self.n_solid)
             self._staircase.from_numpy(np.asarray(staircase, np.uint8))
+
+    def invalidate(self):
+        """The solid particles changed (a rank's layout took in or let go of some): the next update recomputes the
+        normals."""
+        self.ready = False
+
+    def set_staircase(self, flags):
+        """The staircase flags of the solid particles now (a rank's layout: they move with their particles)."""
+        if self.has_staircase:
+            self._staircase.from_numpy(np.asarray(flags, np.uint8))
 
     def update(self):
         if not self.ready or self.rotates:

@@ -131,8 +131,7 @@ class Simulation:
         else:
             self.solver = solver = MPSSolver(case)
         solver.timer.enabled = bool(profile)      # phase timing syncs the device 8 times a step: only when asked
-        self.probe_set = ProbeSet(getattr(solver, "local", solver), case.probes, comm=comm,
-                                  excluded=lambda: solver.excluded)
+        self._make_probes()
         self.names = self.probe_set.names + list(ProbeSet.DIAGNOSTICS)
         self.eps = 1e-9 * max(self.t_end, 1.0)
         self.sample = TimeInterval(case.probe_interval)
@@ -286,12 +285,21 @@ class Simulation:
             raise SimulationError(f"time step collapsed to {dt:.3g} s at t = {self.solver.t:.6g} s")
         return dt
 
+    def _make_probes(self):
+        """The probes over the solver's particles (a rank's local solver: again after it regrew its slots)."""
+        solver = self.solver
+        self.probe_set = ProbeSet(getattr(solver, "local", solver), self.case.probes, comm=self.comm,
+                                  excluded=lambda: solver.excluded)
+        self._probe_generation = getattr(solver, "generation", 0)
+
     def step(self, dt: float | None = None):
         """One time step (``dt`` or the scheduled one), then the outputs that fall due; returns the StepInfo.
         Raises SimulationError when the run cannot go on."""
         dt = self.next_dt() if dt is None else dt
         ts = time.perf_counter()
         info = self.solver.step(dt)
+        if getattr(self.solver, "generation", 0) != self._probe_generation:
+            self._make_probes()
         sl = self.steplog
         sl.steps += 1
         if sl.steps == 1:

@@ -73,6 +73,17 @@ class PhaseTimer:
             self._t = now
 
 
+def solid_staircase(case, x_solid):
+    """Solid particles (at ``x_solid``, ids n_fluid..N-1) within the wall and ghost band of an inclined mesh
+    triangle: their lattice normal is a staircase's, not the wall's (numerics.wall_divergence = "normal" takes eq. 5
+    for them).  None without inclined mesh triangles (a case without meshes never imports the mesh module)."""
+    boxes = inclined_mesh_boxes(case) if case.dim == 3 else ((),)
+    if not len(boxes[0]):
+        return None
+    reach = (case.ghost_layers + 1.5) * case.l0
+    return near_inclined_faces(x_solid, boxes, reach)
+
+
 @ti.data_oriented
 class MPSSolver:
     def __init__(self, case: Case, particles=None, gpu_path: bool | None = None, dist=None):
@@ -103,6 +114,9 @@ class MPSSolver:
                                    surface_acceleration=self.extrapolate_surface, owned=dist is not None)
         self.N = self.state.N
         self.n_fluid = int(np.sum(self.particles.kind == FLUID))   # fluid particles are ids 0 .. n_fluid - 1
+        # the scene's lower corner: a rank's local grid covers only its zone's box (taichi_mps/parallel/rank.py), and
+        # a probe that measures from the corner must not depend on the rank
+        self.origin = np.asarray(dist.origin if dist is not None else self.particles.domain_lo, float)
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
                                   max(self.re_pnd, self.re_lap), self.real)
         self.ops = Operators(self.state, self.re_pnd, self.re_lap, self.n0, self.lat_lap.n0, self.lat_lap.lambda0,
@@ -132,7 +146,9 @@ class MPSSolver:
                                   if pc in ("multigrid", "additive") else None,
                                   wall_rows=case.wall_rows, wall_divergence=case.wall_divergence,
                                   n_fluid=self.n_fluid,
-                                  staircase=self._staircase(case) if case.wall_divergence == "normal" else None,
+                                  staircase=(None if case.wall_divergence != "normal" else
+                                             dist.local_staircase() if dist is not None else
+                                             solid_staircase(case, self.particles.x[self.n_fluid:])),
                                   dist=dist)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
@@ -169,16 +185,6 @@ class MPSSolver:
         if self.motion is not None:  # reference positions of the solid particles (only a moving tank has them)
             self.x0 = ti.Vector.field(self.dim, self.real, shape=self.N)
             self.x0.copy_from(self.state.x)
-
-    def _staircase(self, case):
-        """Solid particles (ids n_fluid..N-1) within the wall and ghost band of an inclined mesh triangle: their
-        lattice normal is a staircase's, not the wall's (numerics.wall_divergence = "normal" takes eq. 5 for them).
-        None without inclined mesh triangles (a case without meshes never imports the mesh module)."""
-        boxes = inclined_mesh_boxes(case) if self.dim == 3 else ((),)
-        if not len(boxes[0]):
-            return None
-        reach = (case.ghost_layers + 1.5) * case.l0
-        return near_inclined_faces(self.particles.x[self.n_fluid:], boxes, reach)
 
     # -- 0. prescribed tank motion ------------------------------------------------------------------------------------
     @ti.kernel
@@ -357,13 +363,22 @@ class MPSSolver:
         else:
             self._pressure_gradient(1)
 
+    @ti.func
+    def _note_floor(self, i, owned_only: ti.template()):
+        """The "sum" gradient's floor (Operators.p_floor) takes the acting pressure of fluid particle i: every one
+        on one process; across ranks (``owned_only``) a rank's own, the floor then reduced over the ranks."""
+        mine = 1
+        if ti.static(owned_only):
+            mine = self.state.owned[i]
+        if self.state.kind[i] == FLUID and self.state.active[i] and mine:
+            self.ops.note_floor(i)
+
     @ti.kernel
     def _pressure_floor(self):
         self.ops.p_floor_bits[None] = 2147483647
         self.ops.p_floor[None] = 3.0e38
         for i in self.state.x:
-            if self.state.kind[i] == FLUID and self.state.active[i] and self.state.owned[i]:
-                self.ops.note_floor(i)
+            self._note_floor(i, 1)
 
     @ti.kernel
     def _pressure_gradient(self, floor: ti.template()):
@@ -377,8 +392,7 @@ class MPSSolver:
                 self.ops.p_floor_bits[None] = 2147483647
                 self.ops.p_floor[None] = 3.0e38
                 for i in self.state.x:
-                    if self.state.kind[i] == FLUID and self.state.active[i]:
-                        self.ops.note_floor(i)
+                    self._note_floor(i, 0)
             if ti.static(self.ops.clamp):
                 for _ in range(1):
                     self.ops.p_floor[None] = ti.cast(ti.bit_cast(self.ops.p_floor_bits[None], ti.f32), self.real)

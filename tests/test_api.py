@@ -117,7 +117,10 @@ def test_many_runs_in_one_process_hold_one_runs_memory():
     assert growth_mib < 40, growth_mib
 
 
+@pytest.mark.slow
 def test_example_runs(tmp_path):
+    """examples/dambreak_api.py end to end (slow tier: 31 s on the 2-core CI machine; the API it uses is in the
+    default tier's other tests)."""
     out = subprocess.run([sys.executable, str(ROOT / "examples" / "dambreak_api.py"), str(tmp_path / "ex")],
                          capture_output=True, text=True, timeout=600, cwd=tmp_path,
                          env={**os.environ, "TI_LOG_LEVEL": "error"})

@@ -120,6 +120,26 @@ def test_slab_owner_zone_and_balance():
     assert np.all(np.diff(c) >= 1) and c[-1] == 40
 
 
+def test_start_plan_holds_each_zone_and_no_more():
+    """The 3-D dam break (l0 = 0.04) planned on 4 ranks without running them: every particle is held by its owner
+    (the held counts sum to at least the scene), no zone holds all the walls or ghosts (each holds its own), and
+    a rank's slots are HEADROOM over its zone's counts plus SLACK, never more than the scene's."""
+    from taichi_mps.config import load_case
+    from taichi_mps.geometry import build_particles
+    from taichi_mps.parallel import rank
+    case = load_case("dambreak", overrides=["numerics.l0=0.04"])
+    g = build_particles(case)
+    n_kind = np.bincount(g.kind, minlength=3)[:3]
+    plan = rank.start_plan(case, g, 4)
+    held = plan["held"]
+    assert np.all(held.sum(axis=0) >= n_kind)
+    assert np.all(held[:, 1:] < n_kind[1:]), held
+    caps = np.array(plan["caps"])          # [rank, kind]: each rank's blocks from its own zone
+    assert np.all(caps >= held) and np.all(caps <= n_kind)
+    assert np.all(caps <= np.ceil(rank.HEADROOM * held) + rank.SLACK)
+    assert rank.start_plan(case, g, 1)["caps"] == [[int(n) for n in n_kind]]
+
+
 # -- runs under mpirun ----------------------------------------------------------------------------------------------
 @needs_mpi
 def test_two_ranks_give_one_process_probes_still_water(tmp_path):
@@ -131,6 +151,9 @@ def test_two_ranks_give_one_process_probes_still_water(tmp_path):
                 "--snapshots", "0.025")
     check_agreement(res, 1250)
     assert res["probes"]["P_bottom"]["scale"] > 0.9 * 1000 * 9.81 * 0.5
+    par = res["parallel"]     # a rank holds its zone's walls and ghosts only, not the scene's
+    for held in par["held"]:
+        assert held[1] < par["wall_total"] and held[2] < par["ghost_total"], par
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "ok" and s["ranks"] == 2 and s["parallel"]["ranks"] == 2
     assert s["particles"]["fluid"] == 1250 and s["snapshots"] >= 2
@@ -169,6 +192,32 @@ def test_ranks_violent_flow_first_steps(tmp_path, case, n):
     particles migrate, and no threshold has flipped yet, so N ranks give the one process's probes within BOUND."""
     res = agree(tmp_path, n, case, "--dim", "2", "--t-end", "0.1", "--balance-every", "10")
     check_agreement(res, res["parallel"]["fluid_total"])
+
+
+@needs_mpi
+@pytest.mark.slow
+def test_ranks_moving_tank_carry_their_walls(tmp_path):
+    """2-D sloshing (surge of 57.5 mm, 1,106 fluid particles) on 2 ranks over 0.2 s: the walls and ghosts move with
+    the tank across the cut and change rank, each taking its reference position in the tank's frame (by global id)
+    and its wall normal with it.  Within BOUND of one process: a wall given another's reference position, or a
+    normal left stale after the held walls changed, moves the wall pressure by far more."""
+    res = agree(tmp_path, 2, "sloshing", "--dim", "2", "--l0", "0.01", "--t-end", "0.2", "--balance-every", "10")
+    check_agreement(res, 1106)
+    assert res["probes"]["P1"]["scale"] > 300.0
+    par = res["parallel"]
+    assert all(held[1] < par["wall_total"] for held in par["held"]), par
+
+
+@needs_mpi
+@pytest.mark.slow
+def test_ranks_regrow_their_slots(tmp_path):
+    """The 2-D dam break's first 0.1 s on 2 ranks with slots for exactly the zones' first counts (no head room):
+    the water crossing the cut overfills a zone, every rank rebuilds its local solver with larger blocks, and the run
+    goes on as one process's (within BOUND).  Catches a regrowth that loses the clock, the particles' state or the
+    probes' fields (the probes read the new solver's)."""
+    res = agree(tmp_path, 2, "dambreak", "--dim", "2", "--t-end", "0.1", "--balance-every", "10", "--headroom", "1.0")
+    check_agreement(res, res["parallel"]["fluid_total"])
+    assert sum(res["parallel"]["regrowths"]) >= 1, res["parallel"]
 
 
 @needs_mpi

@@ -27,8 +27,10 @@ def test_validate_runs_a_check_and_writes_the_report(tmp_path):
     assert (tmp_path / "v" / "martin-moyce-2d" / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_a_missed_goal_fails_the_command(tmp_path, monkeypatch):
-    """A goal that the run cannot meet makes the exit status 1 and the report say miss."""
+    """A goal that the run cannot meet makes the exit status 1 and the report say miss.  (Slow tier: it runs the
+    column collapse's quick check, 30 s on the 2-core CI machine.)"""
     from taichi_mps import commands
     c = validate.GOALS["martin-moyce-2d"]
     monkeypatch.setattr(c, "goals", lambda m, p: [("impossible", "1", "0", False)])

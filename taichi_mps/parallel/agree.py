@@ -43,6 +43,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", required=True)
     ap.add_argument("--balance-every", type=int, default=50)
+    ap.add_argument("--headroom", type=float,
+                    help="slots per kind = the largest zone's count x this (and no slack): 1.0 makes the ranks regrow "
+                         "their slots as soon as a zone gains a particle")
     ap.add_argument("--preconditioner", default="jacobi", choices=["jacobi", "multigrid", "additive"],
                     help="on both sides (jacobi: the same iteration on N ranks as on one; the multigrids act per "
                          "rank block across ranks)")
@@ -69,6 +72,8 @@ def main(argv=None) -> int:
     from pathlib import Path
     from . import rank as rank_mod
     rank_mod.BALANCE_EVERY = args.balance_every
+    if args.headroom:
+        rank_mod.HEADROOM, rank_mod.SLACK = args.headroom, 0
     run_dir = Path(args.run_dir) if args.run_dir else None
     sim = Simulation(case, run_dir, log=lambda *a: None, comm=comm)
     many = sim.run()

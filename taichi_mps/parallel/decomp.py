@@ -30,6 +30,12 @@ class SlabDecomposition:
         c = self.cuts
         return (coord >= c[r] - self.halo) & (coord < c[r + 1] + self.halo)
 
+    def zone_cells(self, r: int, margin: int = 0) -> tuple:
+        """The cell columns [c0, c1) that hold rank r's zone, widened by ``margin`` columns on each side (within the
+        grid)."""
+        w = int(np.ceil(self.halo / self.h))
+        return (max(0, int(self.cells[r]) - w - margin), min(self.ncell, int(self.cells[r + 1]) + w + margin))
+
     def balance(self, counts_per_cell: np.ndarray) -> np.ndarray:
         """Cuts at the cell boundaries that split the (global) work per cell column into ``size`` near-equal parts:
         cut k at the first boundary where the cumulative work reaches k/size of the total.  Returns the new cell

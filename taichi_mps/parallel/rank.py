@@ -1,13 +1,19 @@
 """One rank of a multi-process run: its local ``MPSSolver``, the refresh between steps, the global reductions.
 
-Layout of a rank's local particles (the invariant ``MPSSolver`` needs, fluid before wall before ghost):
+Layout of a rank's local particles (the invariant ``MPSSolver`` needs, fluid before wall before ghost), one block of
+slots per kind:
 
-    [ fluid slots (capacity cap_f): owned fluid by global id, then halo fluid by global id, then inactive padding ]
-    [ every wall particle of the scene, then every ghost, in global order ]
+    [ fluid slots (cap_f) | wall slots (cap_w) | ghost slots (cap_g) ]
 
-Walls and ghosts are held by every rank (they never change local id), active only inside the rank's zone; their
-state (pressure, PND, flags) comes from their owner like the fluid's.  A rank's zone is its slab widened by the halo
-width W on both sides.
+each block holding the zone's particles of that kind, owned first, each group by global id, then inactive padding.
+A rank holds only its zone's particles (the zone is its slab widened by the halo width W on both sides); walls and
+ghosts move between ranks as the fluid does (when the cuts move or the tank does).  What a solid particle carries
+besides its state -- its reference position in the tank's frame (a moving tank), its staircase flag (a mesh wall) --
+every rank knows from the scene, by global id; the wall normals are recomputed when the held solids change.  The
+slots are sized from the zone's own count of each kind with HEADROOM; a zone that outgrows them makes its rank
+rebuild its local solver with larger blocks (``regrowths`` in the summary).  Likewise the rank's neighbour grid, and
+the multigrid's levels on its cells, cover only the zone's cell columns of the scene's grid (its box, with
+BOX_MARGIN to spare): when the cuts move the zone out of the box the rank rebuilds over the new box (``rebuilds``).
 
 Redundant halo.  Every kernel of a step runs on the whole zone, halo included.  A halo particle's values are right
 as long as every particle within the reach of the operators that made them is in the zone; the reach grows with each
@@ -27,7 +33,7 @@ import numpy as np
 import taichi as ti
 
 from ..errors import CaseError, SimulationError
-from ..geometry import FLUID, GHOST, ParticleSet, build_particles
+from ..geometry import FLUID, GHOST, WALL, ParticleSet, build_particles
 from ..solver import MPSSolver
 from .decomp import SlabDecomposition
 
@@ -37,6 +43,13 @@ BALANCE_THRESHOLD = 1.05
 # gradient), wall 3 (PND, surface, PPE row), ghost 1 (its pressure), by kind (FLUID, WALL, GHOST = 0, 1, 2)
 WORK = np.array([1.0, 0.5, 1.0 / 6.0])
 MOTION_MARGIN = 1.0      # l0 of motion within one step allowed for in the halo (max_courant <= 1 holds it)
+# slots per kind: the rank's zone's count times HEADROOM plus SLACK (the load balance keeps the zones' loads within
+# BALANCE_THRESHOLD of each other; a zone that outgrows its slots regrows them, see RankSolver._regrow)
+HEADROOM = 1.1
+SLACK = 32
+# a rank's neighbour grid (and the multigrid's levels on it) covers its zone's cell columns widened by this fraction of
+# its slab's (at least 2 columns) on each side, so that the cuts can move that far before the rank rebuilds
+BOX_MARGIN = 0.2
 
 
 def halo_width(case) -> float:
@@ -53,6 +66,63 @@ def halo_width(case) -> float:
     w += re_l                                      # the PPE row (its neighbours' flags, n*, u*)
     w += max(re_p, re_l)                           # ghost and wall-strategy reads of the rows' pressures
     return w + max(MOTION_MARGIN, case.max_courant) * l0
+
+
+def work_hist(dec, coord: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """The step's work per cell column of ``dec``: each particle weighted by the neighbour loops it runs (WORK)."""
+    ok = np.isfinite(coord)
+    c = np.floor((coord[ok] - dec.origin) / dec.h).astype(np.int64)
+    c = np.clip(c, 0, dec.ncell - 1)
+    w = WORK[np.asarray(kind)[ok]]
+    return np.bincount(c, weights=w, minlength=dec.ncell).astype(np.float64)
+
+
+def held_counts(dec, coord, active, kind) -> np.ndarray:
+    """[rank, kind]: the particles each rank's zone holds (active in the zone, or owned)."""
+    own = dec.owner(coord)
+    out = np.zeros((dec.size, 3), np.int64)
+    for r in range(dec.size):
+        held = (active & dec.in_zone(coord, r)) | (own == r)
+        out[r] = np.bincount(np.asarray(kind)[held], minlength=3)[:3]
+    return out
+
+
+def slot_caps(need, n_kind, size: int) -> list:
+    """Slots per kind for a zone's counts ``need``: HEADROOM over them plus SLACK, at most the scene's."""
+    if size == 1:
+        return [int(n) for n in n_kind]
+    return [int(min(tot, math.ceil(HEADROOM * n) + SLACK)) if tot else 0 for n, tot in zip(need, n_kind)]
+
+
+def grid_box(dec, r: int) -> tuple:
+    """The cell columns [c0, c1) rank r's grid covers: its zone's, widened by BOX_MARGIN of its slab."""
+    slab = int(dec.cells[r + 1] - dec.cells[r])
+    return dec.zone_cells(r, max(2, int(math.ceil(BOX_MARGIN * slab))))
+
+
+def start_plan(case, particles, size: int) -> dict:
+    """The decomposition a run on ``size`` ranks starts with (slabs along the longest horizontal axis, cut on grid
+    cells, balanced on the work of the initial particles) and the slots per kind it lays out: ``axis``, ``halo``
+    (W), ``dec``, ``held`` and ``owned`` [rank, kind], ``caps`` [rank][kind] and the grids' ``boxes`` [rank] (each rank sizes its blocks from its own zone).  Needs no ranks (the memory report uses it)."""
+    g = particles
+    lo, hi = np.asarray(g.domain_lo, float), np.asarray(g.domain_hi, float)
+    # slabs along the longest horizontal axis: a free-surface flow is layered by gravity, and its load moves along
+    # the tank
+    axis = int(np.argmax((hi - lo)[:-1])) if case.dim > 1 else 0
+    h = max(case.re_pnd, case.re_lap) * case.l0           # the neighbour grid's cell
+    ncell = max(1, int(math.ceil((hi[axis] - lo[axis]) / h)))
+    halo = halo_width(case)
+    dec = SlabDecomposition(size, axis, lo[axis], h, ncell, halo)
+    coord = g.x[:, axis].astype(np.float64)
+    kind = g.kind.astype(np.int32)
+    dec.cells = dec.balance(work_hist(dec, coord, kind))
+    held = held_counts(dec, coord, np.ones(len(kind), bool), kind)
+    n_kind = np.bincount(kind, minlength=3)[:3]
+    own = dec.owner(coord)
+    owned = np.array([np.bincount(kind[own == r], minlength=3)[:3] for r in range(size)], np.int64)
+    boxes = [grid_box(dec, r) if size > 1 else (0, ncell) for r in range(size)]
+    return {"axis": axis, "halo": halo, "dec": dec, "held": held, "owned": owned, "boxes": boxes,
+            "caps": [slot_caps(held[r], n_kind, size) for r in range(size)]}
 
 
 @ti.data_oriented
@@ -105,43 +175,74 @@ class RankSolver:
         self.dim = case.dim
         self.nf = int(np.count_nonzero(g.kind == FLUID))
         self.rows_global = int(np.count_nonzero(g.kind != GHOST))
-        lo, hi = np.asarray(g.domain_lo, float), np.asarray(g.domain_hi, float)
-        # slabs along the longest horizontal axis: a free-surface flow is layered by gravity, and its load moves
-        # along the tank
-        self.axis = int(np.argmax((hi - lo)[:-1])) if self.dim > 1 else 0
-        h = max(case.re_pnd, case.re_lap) * case.l0           # the neighbour grid's cell
-        ncell = max(1, int(math.ceil((hi[self.axis] - lo[self.axis]) / h)))
-        self.halo = halo_width(case)
-        self.dec = SlabDecomposition(self.size, self.axis, lo[self.axis], h, ncell, self.halo)
+        plan = start_plan(case, g, self.size)
+        self.axis, self.halo, self.dec = plan["axis"], plan["halo"], plan["dec"]
         self.balance_every = int(BALANCE_EVERY if balance_every is None else balance_every)
         self.balance_threshold = float(BALANCE_THRESHOLD if balance_threshold is None else balance_threshold)
-        x0 = g.x.astype(np.float64)
-        self.dec.cells = self.dec.balance(self._work_hist(x0[:, self.axis], g.kind))
-        # fluid slots: the largest zone's fluid now, with room for the flow to gather (a fuller zone is an error
-        # that says so; the load balance keeps the owned counts near N / ranks)
-        fx = x0[:self.nf, self.axis]
-        need = max(int(np.count_nonzero(self.dec.in_zone(fx, r))) for r in range(self.size))
-        self.cap_f = min(self.nf, int(math.ceil(1.5 * need)) + 64) if self.size > 1 else self.nf
-        kind = np.concatenate([np.full(self.cap_f, FLUID, np.int32), g.kind[self.nf:].astype(np.int32)])
-        xl = np.concatenate([np.zeros((self.cap_f, self.dim)), x0[self.nf:]])
-        xl[:self.cap_f] = 0.5 * (lo + hi)
-        local_set = ParticleSet(x=xl, kind=kind, domain_lo=g.domain_lo, domain_hi=g.domain_hi)
-        self.local = MPSSolver(case, particles=local_set, dist=self)
-        self.n_local = self.local.N
-        self.rows_local = self.local.ppe.rows
-        self.halo_rows = HaloRows(comm, self.rows_local, self.local.real)
-        self.gid = np.full(self.n_local, -1, np.int64)
-        self.gid[self.cap_f:] = np.arange(self.nf, self.N)
-        self.owned = np.zeros(self.n_local, bool)
+        self.kind_g = g.kind.astype(np.int32)
+        self.n_kind = np.bincount(self.kind_g, minlength=3)[:3]          # fluid, wall, ghost (global order)
+        # the solids' staircase flags (a mesh wall's inclined faces), by global solid id; None: there are none
+        self.staircase_g = None
+        if case.wall_divergence == "normal":
+            from ..solver import solid_staircase
+            self.staircase_g = solid_staircase(case, g.x[self.nf:])
+            if self.staircase_g is not None and not np.any(self.staircase_g):
+                self.staircase_g = None
+        self.origin = np.asarray(g.domain_lo, float)       # the scene's corner (the local grids cover boxes of it)
+        self.regrowths = 0
+        self.rebuilds = 0                    # local solvers rebuilt for a zone that left its grid's box
+        self.bytes_per_owned_max = 0.0      # the largest field bytes per owned particle of a rank at any layout
+        self.generation = 0                 # +1 at every (re)build of the local solver (Simulation rebuilds its probes)
+        self._build_local(plan["caps"][self.rank], self._box())
+        self.owned_counts = np.zeros(self.size)
         self._excluded = 0
         self.imbalance_max = 1.0
         self.imbalance_sum = 0.0
         self.refreshes = 0
         self.rebalances = 0
-        self.owned_counts = np.zeros(self.size)
         self.exchange_s = {"refresh": 0.0, "cg_halo_rows": 0.0}   # wall time in the exchanges (device copies included)
         self.zone_fluid_max = 0           # the most fluid particles (owned + halo) one rank's zone held
         self._scatter_global(self._initial_arrays())
+
+    def _box(self) -> tuple:
+        return grid_box(self.dec, self.rank)
+
+    def _build_local(self, caps, box):
+        """(Re)build the rank's MPSSolver with ``caps`` = [fluid, wall, ghost] slots (every slot inactive until a
+        layout fills it) and its grid over the cell columns ``box`` of the scene's grid (the other axes whole); a
+        rebuild keeps the clock, the last step's maxima and the phase timer."""
+        g = self.particles
+        old = getattr(self, "local", None)
+        self.cap_f, self.cap_w, self.cap_g = (int(c) for c in caps)
+        self.box = (int(box[0]), int(box[1]))
+        self.base = np.array([0, self.cap_f, self.cap_f + self.cap_w], np.int64)
+        kind = np.concatenate([np.full(c, k, np.int32) for k, c in zip((FLUID, WALL, GHOST), caps)])
+        lo, hi = np.asarray(g.domain_lo, float).copy(), np.asarray(g.domain_hi, float).copy()
+        if self.size > 1:        # the box's columns of the scene's grid (its cells keep the scene's boundaries)
+            lo[self.axis], hi[self.axis] = (self.dec.origin + self.box[0] * self.dec.h,
+                                            self.dec.origin + self.box[1] * self.dec.h)
+        xl = np.tile(0.5 * (lo + hi), (len(kind), 1))
+        local_set = ParticleSet(x=xl, kind=kind, domain_lo=lo, domain_hi=hi)
+        self.local = MPSSolver(self.case, particles=local_set, dist=self)
+        if old is not None:
+            loc = self.local
+            loc.t, loc.step_count, loc.timer = old.t, old.step_count, old.timer
+            loc.last_vmax, loc.last_amax, loc.last_rel_speed = old.last_vmax, old.last_amax, old.last_rel_speed
+        self.n_local = self.local.N
+        self.rows_local = self.local.ppe.rows
+        self.halo_rows = HaloRows(self.comm, self.rows_local, self.local.real)
+        self.gid = np.full(self.n_local, -1, np.int64)
+        self.owned = np.zeros(self.n_local, bool)
+        self._blank = {name: np.zeros_like(f.to_numpy()) for name, f, _ in self._fields()}
+        self._solids = None                 # the global ids in the solid slots at the last layout
+        from ..memory import solver_bytes
+        self.field_bytes = int(solver_bytes(self.local))
+        self.generation += 1
+
+    def local_staircase(self):
+        """The staircase flags the local solver starts with (set per layout by ``_layout``): None where the scene
+        has no inclined mesh face."""
+        return None if self.staircase_g is None else np.ones(self.cap_w + self.cap_g, np.uint8)
 
     # -- what Simulation reads ---------------------------------------------------------------------------------
     # the local solver's clock, timer, PPE, lattice constants and tank motion (the same on every rank)
@@ -221,14 +322,6 @@ class RankSolver:
         out["active"][:] = 1
         return out
 
-    def _work_hist(self, coord: np.ndarray, kind: np.ndarray) -> np.ndarray:
-        """The step's work per cell column: each particle weighted by the neighbour loops it runs (WORK)."""
-        ok = np.isfinite(coord)
-        c = np.floor((coord[ok] - self.dec.origin) / self.dec.h).astype(np.int64)
-        c = np.clip(c, 0, self.dec.ncell - 1)
-        w = WORK[np.asarray(kind)[ok]]
-        return np.bincount(c, weights=w, minlength=self.dec.ncell).astype(np.float64)
-
     def _scatter_global(self, arrays: dict):
         """Every rank takes the particles of its zone from whole-scene arrays (start, resume) -- no messages."""
         x = arrays["x"][:, self.axis].astype(np.float64)
@@ -250,7 +343,7 @@ class RankSolver:
         kind = a["kind"][mine]
         if (self.size > 1 and self.balance_every > 0 and self.local.step_count % self.balance_every == 0
                 and self.dec.imbalance(self.owned_counts) > self.balance_threshold):
-            hist = self.comm.allreduce(self._work_hist(x[active], kind[active]))
+            hist = self.comm.allreduce(work_hist(self.dec, x[active], kind[active]))
             self.dec.cells = self.dec.balance(hist)
             self.rebalances += 1
         new_owner = self.dec.owner(x)
@@ -269,31 +362,36 @@ class RankSolver:
 
     def _layout(self, ids, rec: dict, owned: np.ndarray, gids=None):
         """Write the zone's particles (records ``rec`` with global ids ``ids`` or ``gids``) into the local fields:
-        fluid into the slots (owned first, each group by global id), walls and ghosts at their fixed slots."""
+        each kind into its block of slots, owned first, each group by global id.  A zone that outgrows a block
+        regrows the blocks on every rank first."""
         gids = np.asarray(ids if gids is None else gids, np.int64)
-        fl = gids < self.nf
-        f_idx = np.nonzero(fl)[0]
-        order = np.lexsort((gids[f_idx], ~owned[f_idx]))     # owned first, then by global id
-        f_idx = f_idx[order]
-        self._agree(None if len(f_idx) <= self.cap_f else
-                    f"rank {self.rank}: its zone holds {len(f_idx)} fluid particles, more than its {self.cap_f} "
-                    "slots; run on fewer ranks (or this flow gathers in one slab)")
-        w_idx = np.nonzero(~fl)[0]
+        kind = self.kind_g[gids]
+        groups = []
+        for k in (FLUID, WALL, GHOST):
+            ix = np.nonzero(kind == k)[0]
+            groups.append(ix[np.lexsort((gids[ix], ~owned[ix]))])    # owned first, then by global id
+        counts = self._held = np.array([len(ix) for ix in groups], np.int64)
+        c0, c1 = self.dec.zone_cells(self.rank, 1)      # the zone, and a column for the step's motion
+        grow = bool(np.any(counts > [self.cap_f, self.cap_w, self.cap_g]))
+        if grow or c0 < self.box[0] or c1 > self.box[1]:
+            self._rebuild(counts, grow)
         slot = np.empty(len(gids), np.int64)
-        slot[f_idx] = np.arange(len(f_idx))
-        slot[w_idx] = self.cap_f + gids[w_idx] - self.nf
-        if not hasattr(self, "_blank"):       # shapes and dtypes of the local fields (slots nobody fills stay 0:
-            self._blank = {name: np.zeros_like(f.to_numpy()) for name, f, _ in self._fields()}   # inactive)
+        for k, ix in enumerate(groups):
+            slot[ix] = self.base[k] + np.arange(len(ix))
+        f_idx = groups[0]
         for name, f, _ in self._fields():
-            if name == "kind":                 # the local kinds never change
+            if name == "kind":                 # a block's kind never changes
                 continue
             arr = self._blank[name].copy()
             arr[slot] = rec[name]
             f.from_numpy(arr)
-        self.gid[:self.cap_f] = -1
+        self.gid[:] = -1
         self.gid[slot] = gids
         self.owned[:] = False
         self.owned[slot] = owned
+        solids = self.gid[self.cap_f:]
+        if self._solids is None or not np.array_equal(solids, self._solids):
+            self._set_solids(solids)
         self.local.state.owned.from_numpy(self.owned.astype(np.int32))
         # the CG's halo rows: ask each owner for the rows of its particles this rank holds
         act = np.zeros(self.n_local, bool)
@@ -326,7 +424,18 @@ class RankSolver:
         own_work = float(np.sum(WORK[self.local.state.kind_np[self.owned & act]]))
         n_excl = int(np.count_nonzero(self.owned & ~act))
         n_own_f = int(np.count_nonzero(owned[f_idx]))
-        loads = self.comm.allgather((own_work, n_excl, len(f_idx), n_own_f))
+        n_own = int(np.count_nonzero(self.owned))
+        loads = self.comm.allgather((own_work, n_excl, len(f_idx), n_own_f, n_own,
+                                     (self.cap_f, self.cap_w, self.cap_g), self.regrowths, self.field_bytes,
+                                     tuple(int(c) for c in self._held), self.rebuilds))
+        self.rank_held = [list(l[8]) for l in loads]
+        self.rank_slots = [list(l[5]) for l in loads]
+        self.rank_regrowths = [int(l[6]) for l in loads]
+        self.rank_rebuilds = [int(l[9]) for l in loads]
+        self.rank_field_bytes = [int(l[7]) for l in loads]
+        self.rank_owned = [int(l[4]) for l in loads]
+        self.bytes_per_owned_max = max(self.bytes_per_owned_max,
+                                       max(b / max(o, 1) for b, o in zip(self.rank_field_bytes, self.rank_owned)))
         if self.refreshes == 0:
             self.owned_fluid_first = [int(l[3]) for l in loads]
         self.owned_counts = np.array([l[0] for l in loads], np.float64)   # the ranks' work (WORK-weighted)
@@ -338,6 +447,34 @@ class RankSolver:
         self.imbalance_sum += imb
         self.refreshes += 1
         self.local.grid.n_excluded[None] = 0
+
+    def _rebuild(self, need, grow: bool):
+        """The zone holds more particles of a kind than its block has slots (``grow``: HEADROOM over the counts
+        ``need``), or it left its grid's box (the cuts moved): the rank rebuilds its local solver over the zone's box
+        now (its kernels compile again for the new sizes; the other ranks go on)."""
+        caps = [self.cap_f, self.cap_w, self.cap_g]
+        if grow:
+            caps = np.maximum(np.array(slot_caps(need, self.n_kind, self.size)), caps)
+            self.regrowths += 1
+        else:
+            self.rebuilds += 1
+        self._build_local(caps, self._box())
+
+    def _set_solids(self, solids):
+        """The solid slots now hold the global ids ``solids`` (-1: padding): their reference positions (a moving
+        tank) and staircase flags from the scene, and the wall normals recomputed."""
+        self._solids = solids.copy()
+        loc = self.local
+        held = solids >= 0
+        if loc.x0 is not None:
+            x0 = np.zeros((self.n_local, self.dim), self._blank["x"].dtype)
+            x0[self.cap_f:][held] = self.particles.x[solids[held]]
+            loc.x0.from_numpy(x0)
+        if self.staircase_g is not None:
+            flags = np.zeros(self.cap_w + self.cap_g, np.uint8)
+            flags[held] = self.staircase_g[solids[held] - self.nf]
+            loc.ppe.div.set_staircase(flags)
+        loc.ppe.div.invalidate()
 
     def _agree(self, error: str | None):
         """Every rank learns whether any rank met ``error``; then all raise the first one (no rank is left waiting
@@ -397,7 +534,15 @@ class RankSolver:
 
     def summary_extra(self) -> dict:
         return {"ranks": self.size, "halo_width_l0": self.halo / self.case.l0, "decomposition_axis": self.axis,
-                "fluid_slots_per_rank": self.cap_f, "fluid_total": self.nf, "zone_fluid_max": self.zone_fluid_max,
+                # [fluid, wall, ghost] particles each rank's zone holds and its slots, its regrowths and rebuilds
+                # for a zone that left its grid's box, its fields' bytes and owned particles at
+                # the last layout, and the largest bytes per owned particle of any rank at any layout
+                "held": self.rank_held, "slots": self.rank_slots, "regrowths": self.rank_regrowths, "rebuilds": self.rank_rebuilds, "field_bytes": self.rank_field_bytes,
+                "owned": self.rank_owned, "field_bytes_per_owned_max": self.bytes_per_owned_max,
+                "fluid_slots_per_rank": max(c[0] for c in self.rank_slots),
+                "wall_slots_per_rank": max(c[1] for c in self.rank_slots),
+                "ghost_slots_per_rank": max(c[2] for c in self.rank_slots), "fluid_total": self.nf,
+                "wall_total": int(self.n_kind[1]), "ghost_total": int(self.n_kind[2]), "zone_fluid_max": self.zone_fluid_max,
                 "zone_fluid_min": self.zone_fluid_min,
                 "owned_fluid_at_start": self.owned_fluid_first, "imbalance_max": self.imbalance_max,
                 "imbalance_mean": self.imbalance_sum / max(self.refreshes, 1), "layouts": self.refreshes, "rebalances": self.rebalances,
