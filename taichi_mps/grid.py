@@ -145,6 +145,29 @@ class NeighbourGrid:
         return None
 
     @ti.kernel
+    def _count_cells(self):
+        for c in self.cell_count:
+            self.cell_count[c] = 0
+        for i in self.particle_cell:
+            cid = self.particle_cell[i]
+            if cid >= 0:
+                ti.atomic_add(self.cell_count[cid], 1)
+
+    def rebucket(self, cells: np.ndarray):
+        """Bucket each particle i in cell ``cells[i]`` (-1: in none) instead of where it is: the last build's cells
+        carried through a renumbering of the particles (a rank's layout, taichi_mps/parallel/rank.py), so that what
+        reads the grid between steps (the probes) sees the grid the step left, whatever the particles' new ids.
+        Touches no particle's active flag.  The cells are checked on the host (the kernels index with them)."""
+        cells = np.ascontiguousarray(cells, dtype=np.int32)
+        if len(cells) != max(self.N, 1) or (len(cells) and (cells.min() < -1 or cells.max() >= self.ncell)):
+            raise IndexError(f"rebucket: {len(cells)} cells for {self.N} particles, ids within -1..{self.ncell - 1}")
+        self.particle_cell.from_numpy(cells)
+        self._count_cells()
+        self._scan_chunks()
+        self._scan_totals(self.nchunk)
+        self._scatter()
+
+    @ti.kernel
     def reset_step(self):
         self.step_new[None] = 0
         self.nonfinite_phase[None] = -1

@@ -140,16 +140,9 @@ class SnapshotWriter:
         self.dtype = np.float64 if precision == "f64" else np.float32
         codes = [KIND_CODES[k] for k in kinds]
         self.sel = np.nonzero(np.isin(kind, codes))[0]
-        self.frames: list[tuple[float, int, str]] = []   # (time, step, file name)
-        ext = ".h5" if fmt == "xdmf" else ".vtu"
-        for p in sorted(self.dir.glob("*" + ext)):       # resume: keep the frames up to the checkpoint
-            t, step = _frame_time(p)
-            if keep_until is not None and t <= keep_until + 1e-12:
-                self.frames.append((t, step, p.name))
-            else:
-                p.unlink()
-                p.with_name(p.name + ".json").unlink(missing_ok=True)
-        self.frames.sort()
+        # (time, step, file name, None) of a whole frame, (time, step, frame number, particles per part) of a frame
+        # written in parts (PartSnapshotWriter); resume keeps the frames up to the checkpoint
+        self.frames: list[tuple] = _keep_frames(self.dir, ".h5" if fmt == "xdmf" else ".vtu", keep_until)
         self._write_index()
 
     @property
@@ -158,18 +151,8 @@ class SnapshotWriter:
 
     def write(self, t: float, step: int, arrays: dict):
         """``arrays``: full per-particle numpy arrays (``x`` and the chosen fields), indexed by particle id."""
-        k = len(self.frames)
-        name = f"{k:06d}" + (".h5" if self.fmt == "xdmf" else ".vtu")
-        data = {}
-        for f in ["x"] + self.fields:
-            a = np.asarray(arrays[f])[self.sel]
-            if f in ("x", "v"):
-                a = pad3(a).astype(self.dtype)
-            elif f in ("kind", "surface", "active"):
-                a = a.astype(np.int32)
-            else:
-                a = a.astype(self.dtype)
-            data[f] = a
+        name = self._frame_name() + (".h5" if self.fmt == "xdmf" else ".vtu")
+        data = self._columns(arrays, self.sel)
         final = self.dir / name
         tmp = self.dir / (name + ".tmp")
         if self.fmt == "xdmf":
@@ -188,44 +171,164 @@ class SnapshotWriter:
             # VTU has no place for the time that meshio writes: a side file holds it (the .pvd index too)
             (self.dir / (name + ".json")).write_text(json.dumps({"time": t, "step": step}))
         os.replace(tmp, final)
-        self.frames.append((t, step, name))
+        self.frames.append((t, step, name, None))
         self._write_index()
+
+    def _columns(self, arrays: dict, rows) -> dict:
+        """The frame's datasets: ``x`` and the chosen fields at ``rows``, in the snapshot's types."""
+        data = {}
+        for f in ["x"] + self.fields:
+            a = np.asarray(arrays[f])[rows]
+            if f in ("x", "v"):
+                a = pad3(a).astype(self.dtype)
+            elif f in ("kind", "surface", "active"):
+                a = a.astype(np.int32)
+            else:
+                a = a.astype(self.dtype)
+            data[f] = a
+        return data
 
     def _write_index(self):
         tmp = self.index.with_suffix(self.index.suffix + ".tmp")
         tmp.write_text(self._xdmf() if self.fmt == "xdmf" else self._pvd())
         os.replace(tmp, self.index)
 
+    def _frame_name(self) -> str:
+        """The next frame's number (frames are numbered on from those kept, whole or in parts)."""
+        return f"{len(self.frames):06d}"
+
     def _pvd(self) -> str:
         rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="0" file="snapshots/{n}"/>'
-                         for t, _, n in self.frames)
+                         for t, _, n, _ in self.frames)
         return ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
                 f"{rows}\n  </Collection>\n</VTKFile>\n")
 
     def _xdmf(self) -> str:
-        n = self.count
-        prec = 8 if self.dtype == np.float64 else 4
         grids = []
-        for t, _, name in self.frames:
-            attrs = []
-            for f in self.fields:
-                if f == "v":
-                    attrs.append(f'<Attribute Name="v" AttributeType="Vector" Center="Node"><DataItem '
-                                 f'Dimensions="{n} 3" NumberType="Float" Precision="{prec}" Format="HDF">'
-                                 f'snapshots/{name}:/v</DataItem></Attribute>')
-                else:
-                    nt, pr = ("Int", 4) if f in ("kind", "surface", "active") else ("Float", prec)
-                    attrs.append(f'<Attribute Name="{f}" AttributeType="Scalar" Center="Node"><DataItem '
-                                 f'Dimensions="{n}" NumberType="{nt}" Precision="{pr}" Format="HDF">'
-                                 f'snapshots/{name}:/{f}</DataItem></Attribute>')
-            grids.append(f'   <Grid Name="t{t!r}" GridType="Uniform"><Time Value="{t!r}"/>'
-                         f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>'
-                         f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" NumberType="Float" '
-                         f'Precision="{prec}" Format="HDF">snapshots/{name}:/x</DataItem></Geometry>'
-                         + "".join(attrs) + "</Grid>")
+        for t, _, name, parts in self.frames:
+            if parts is None:
+                grids.append(self._xdmf_grid(f"t{t!r}", t, name, self.count))
+            else:                     # a frame in parts: a spatial collection of one grid per part
+                grids.append(f'   <Grid Name="t{t!r}" GridType="Collection" CollectionType="Spatial"><Time Value="{t!r}"/>'
+                             + "".join(self._xdmf_grid(f"t{t!r}p{r}", None, _part_name(name, r), n)
+                                       for r, n in enumerate(parts)) + "</Grid>")
         return ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
                 '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
                 + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")
+
+    def _xdmf_grid(self, gname: str, t, name: str, n: int) -> str:
+        """One poly-vertex grid of ``n`` particles from the HDF5 file ``snapshots/name`` (with its time, unless it
+        is a part of a frame)."""
+        prec = 8 if self.dtype == np.float64 else 4
+        attrs = []
+        for f in self.fields:
+            if f == "v":
+                attrs.append(f'<Attribute Name="v" AttributeType="Vector" Center="Node"><DataItem '
+                             f'Dimensions="{n} 3" NumberType="Float" Precision="{prec}" Format="HDF">'
+                             f'snapshots/{name}:/v</DataItem></Attribute>')
+            else:
+                nt, pr = ("Int", 4) if f in ("kind", "surface", "active") else ("Float", prec)
+                attrs.append(f'<Attribute Name="{f}" AttributeType="Scalar" Center="Node"><DataItem '
+                             f'Dimensions="{n}" NumberType="{nt}" Precision="{pr}" Format="HDF">'
+                             f'snapshots/{name}:/{f}</DataItem></Attribute>')
+        time = f'<Time Value="{t!r}"/>' if t is not None else ""
+        return (f'   <Grid Name="{gname}" GridType="Uniform">{time}'
+                f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>'
+                f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" NumberType="Float" '
+                f'Precision="{prec}" Format="HDF">snapshots/{name}:/x</DataItem></Geometry>'
+                + "".join(attrs) + "</Grid>")
+
+
+class PartSnapshotWriter(SnapshotWriter):
+    """Snapshots of a multi-rank run written in parallel (xdmf only): every rank writes the particles it owns to its
+    own part of the frame, ``snapshots/NNNNNN.pRRRR.h5`` (its datasets in global-id order, ``id`` the particles'
+    global ids; attributes ``time``, ``step``, ``parts``), and rank 0 then indexes the parts in ``snapshots.xdmf``
+    as one spatial collection per time (ParaView shows the whole scene).  Nothing is gathered on one rank.
+    ``read_snapshot`` reassembles a frame in global order: the same arrays as a one-process run's frame.  A frame
+    is indexed only when every part is complete; resume keeps the complete frames up to the checkpoint (on any
+    number of ranks)."""
+
+    def __init__(self, run_dir: Path, kind: np.ndarray, fields, kinds, comm, precision: str = "f32",
+                 keep_until: float | None = None):
+        self.comm = comm
+        self.kind = np.asarray(kind)
+        self.codes = [KIND_CODES[k] for k in kinds]
+        if comm.rank == 0:
+            super().__init__(run_dir, kind, fields, kinds, "xdmf", precision, keep_until)
+        else:
+            self.dir = Path(run_dir) / "snapshots"
+            self.index = Path(run_dir) / "snapshots.xdmf"
+            self.fmt, self.fields = "xdmf", list(fields)
+            self.dtype = np.float64 if precision == "f64" else np.float32
+            self.sel = np.nonzero(np.isin(kind, self.codes))[0]
+        self.frames = comm.bcast(self.frames if comm.rank == 0 else None)   # after rank 0's clean-up
+
+    def write_part(self, t: float, step: int, part: dict):
+        """``part``: this rank's owned particles, ``gid`` (global ids) and ``x`` and the chosen fields."""
+        gid = np.asarray(part["gid"], np.int64)
+        rows = np.nonzero(np.isin(self.kind[gid], self.codes))[0]
+        rows = rows[np.argsort(gid[rows], kind="stable")]
+        stem = self._frame_name()
+        name = _part_name(stem, self.comm.rank)
+        data = self._columns(part, rows)
+        data["id"] = gid[rows]
+        tmp = self.dir / (name + ".tmp")
+        with h5py.File(tmp, "w") as h:
+            h.attrs["time"] = t
+            h.attrs["step"] = step
+            h.attrs["parts"] = self.comm.size
+            h.attrs["part"] = self.comm.rank
+            for f, a in data.items():
+                h.create_dataset(f, data=a)
+        os.replace(tmp, self.dir / name)
+        counts = self.comm.allgather(len(rows))          # every part is on disk before the index names it
+        self.frames.append((t, step, stem, [int(c) for c in counts]))
+        if self.comm.rank == 0:
+            self._write_index()
+
+
+_PART = ".p"
+
+
+def _part_name(stem: str, r: int) -> str:
+    return f"{stem}{_PART}{r:04d}.h5"
+
+
+def _is_part(path: Path) -> bool:
+    parts = path.name.split(".")
+    return len(parts) == 3 and parts[1].startswith("p") and parts[1][1:].isdigit()
+
+
+def _keep_frames(d: Path, ext: str, keep_until) -> list:
+    """The frames in ``d`` (whole files and frames in parts) up to ``keep_until``, in time order, deleting the
+    others and any frame in parts that is not complete (a run killed while writing it)."""
+    frames, groups = [], {}
+    for p in sorted(d.glob("*" + ext)):
+        if ext == ".h5" and _is_part(p):
+            groups.setdefault(p.name.split(".")[0], []).append(p)
+            continue
+        t, step = _frame_time(p)
+        if keep_until is not None and t <= keep_until + 1e-12:
+            frames.append((t, step, p.name, None))
+        else:
+            p.unlink()
+            p.with_name(p.name + ".json").unlink(missing_ok=True)
+    for stem, files in groups.items():
+        with h5py.File(files[0], "r") as h:
+            t, step, n = float(h.attrs["time"]), int(h.attrs["step"]), int(h.attrs["parts"])
+        names = {_part_name(stem, r) for r in range(n)}
+        complete = {p.name for p in files} >= names
+        if complete and keep_until is not None and t <= keep_until + 1e-12:
+            counts = []
+            for r in range(n):
+                with h5py.File(d / _part_name(stem, r), "r") as h:
+                    counts.append(int(h["x"].shape[0]))
+            frames.append((t, step, stem, counts))
+        else:
+            for p in files:
+                p.unlink()
+    frames.sort()
+    return frames
 
 
 def _frame_time(path: Path) -> tuple[float, int]:
@@ -238,17 +341,30 @@ def _frame_time(path: Path) -> tuple[float, int]:
 
 
 def list_snapshots(run_dir: Path) -> list[tuple[float, Path]]:
-    """(time, file) of every snapshot frame of a run folder, in time order."""
+    """(time, file) of every snapshot frame of a run folder, in time order (a frame in parts: its part 0, which
+    ``read_snapshot`` reads with the others)."""
     d = Path(run_dir) / "snapshots"
-    files = sorted(d.glob("*.h5")) + sorted(d.glob("*.vtu"))
+    files = [p for p in sorted(d.glob("*.h5")) if not _is_part(p) or p.name.split(".")[1] == "p0000"]
+    files += sorted(d.glob("*.vtu"))
     return sorted((_frame_time(p)[0], p) for p in files)
 
 
 def read_snapshot(path: Path) -> dict:
     """All arrays of one frame (positions ``x`` always (N, 3), z up)."""
     path = Path(path)
+    if path.suffix == ".h5" and _is_part(path):          # a frame in parts: all of them, in global order
+        stem = path.name.split(".")[0]
+        with h5py.File(path, "r") as h:
+            n, t = int(h.attrs["parts"]), float(h.attrs["time"])
+        parts = []
+        for r in range(n):
+            with h5py.File(path.with_name(_part_name(stem, r)), "r") as h:
+                parts.append({k: h[k][...] for k in h.keys()})
+        order = np.argsort(np.concatenate([p["id"] for p in parts]), kind="stable")
+        out = {k: np.concatenate([p[k] for p in parts])[order] for k in parts[0] if k != "id"}
+        out["time"] = t
+        return out
     if path.suffix == ".h5":
-        import h5py
         with h5py.File(path, "r") as h:
             out = {k: h[k][...] for k in h.keys()}
             out["time"] = float(h.attrs["time"])

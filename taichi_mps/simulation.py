@@ -18,7 +18,7 @@ from . import checkpoint as ckpt
 from .arch import check_running, provenance
 from .config import Case
 from .memory import solver_bytes
-from .output import ProbeWriter, SnapshotWriter, pad3, write_case, write_json_atomic
+from .output import PartSnapshotWriter, ProbeWriter, SnapshotWriter, pad3, write_case, write_json_atomic
 from .errors import RenderUnavailable, SimulationError
 from .probes import ProbeSet
 from .solver import MPSSolver
@@ -168,10 +168,13 @@ class Simulation:
             # every step: the PPE solve's iterations and true relative residual, dt, max speed, Courant number
             self.steps_writer = ProbeWriter(run_dir / "steps.h5", STEP_FIELDS, STEP_UNITS, flush_every=500,
                                             resume_until=t_ck)
-            if case.snapshot_interval > 0:
+            if case.snapshot_interval > 0 and not self._parallel_snapshots():
                 self.snaps = SnapshotWriter(run_dir, solver.particles.kind.astype(np.int32), case.snapshot_fields,
                                             case.snapshot_kinds,
                                             case.snapshot_format, case.snapshot_precision, keep_until=t_ck)
+        if self.want_snapshots and self._parallel_snapshots():   # every rank writes its part of each frame
+            self.snaps = PartSnapshotWriter(run_dir, solver.particles.kind.astype(np.int32), case.snapshot_fields,
+                                            case.snapshot_kinds, comm, case.snapshot_precision, keep_until=t_ck)
         self.series = {n: [] for n in ["time"] + self.names}
         self.renderer = None
         self.render_note = ""
@@ -242,9 +245,13 @@ class Simulation:
         want_snap = self.want_snapshots and self.snapshot.due(t, eps)
         want_frame = self.rendering and self.frame.due(t, eps)
         if want_snap or want_frame:
-            a = self._arrays_now()
+            parts = want_snap and isinstance(self.snaps, PartSnapshotWriter)
+            # the whole scene on rank 0 (a gather across ranks) only for a frame or a snapshot not in parts
+            a = self._arrays_now() if want_frame or (want_snap and not parts) else None
             if want_snap:
-                if self.snaps is not None:
+                if parts:
+                    self.snaps.write_part(t, self.solver.step_count, self.solver.owned_arrays())
+                elif self.snaps is not None:
                     self.snaps.write(t, self.solver.step_count, a)
                 self.snapshot.advance(t, eps)
             if want_frame:
@@ -284,6 +291,10 @@ class Simulation:
         if dt < 1e-12:
             raise SimulationError(f"time step collapsed to {dt:.3g} s at t = {self.solver.t:.6g} s")
         return dt
+
+    def _parallel_snapshots(self) -> bool:
+        """Snapshots in parts, one per rank (output.PartSnapshotWriter): a multi-rank run writing xdmf."""
+        return self.comm.size > 1 and self.case.snapshot_format == "xdmf"
 
     def _make_probes(self):
         """The probes over the solver's particles (a rank's local solver: again after it regrew its slots)."""

@@ -145,7 +145,8 @@ def test_start_plan_holds_each_zone_and_no_more():
 def test_two_ranks_give_one_process_probes_still_water(tmp_path):
     """2-D still water (1,250 fluid particles, two slabs of 25 l0 with a halo of 17 l0): 2 ranks against one process,
     every probe within BOUND, the CG iterations within 2 (the issue's CI goal).  The 2-rank run writes one run folder
-    from rank 0: summary ``"ranks": 2``, the probes, and snapshots of every particle gathered from both ranks."""
+    from rank 0: summary ``"ranks": 2``, the probes, and snapshots written by both ranks in parallel (a part each,
+    indexed as one scene), which read back whole."""
     out = tmp_path / "run"
     res = agree(tmp_path, 2, "hydrostatic", "--dim", "2", "--l0", "0.02", "--t-end", "0.05", "--run-dir", out,
                 "--snapshots", "0.025")
@@ -160,11 +161,25 @@ def test_two_ranks_give_one_process_probes_still_water(tmp_path):
     with h5py.File(out / "probes.h5") as f:
         p = np.asarray(f["P_bottom"])
         assert len(p) >= 2 and np.all(p[1:] > 0.9 * 1000 * 9.81 * 0.5)
-    snaps = sorted((out / "snapshots").glob("*.h5"))
-    assert len(snaps) >= 2
-    with h5py.File(snaps[-1]) as f:          # the default snapshot kinds: every fluid particle, from both ranks
-        x = np.asarray(f["x"])
-        assert len(x) == 1250 and np.all(np.isfinite(x)) and x[:, 0].min() < 0.2 and x[:, 0].max() > 0.8
+    # snapshots in parallel: each rank writes the particles it owns, one part per rank and frame, indexed together
+    from taichi_mps.output import list_snapshots, read_snapshot
+    frames = list_snapshots(out)
+    assert len(frames) >= 2 and len(list((out / "snapshots").glob("*.p0001.h5"))) == len(frames)
+    counts = []
+    for r in range(2):
+        with h5py.File(out / "snapshots" / f"000001.p{r:04d}.h5") as f:
+            counts.append(len(f["x"]))
+            assert f.attrs["parts"] == 2 and np.all(np.diff(np.asarray(f["id"])) > 0)
+    assert min(counts) > 0 and sum(counts) == 1250, counts      # a real split: both ranks wrote particles
+    d = read_snapshot(frames[-1][1])     # the default snapshot kinds: every fluid particle once, in global order
+    x = d["x"]
+    assert len(x) == 1250 and np.all(np.isfinite(x)) and x[:, 0].min() < 0.2 and x[:, 0].max() > 0.8
+    assert set(d) >= {"x", "v", "p", "n", "kind", "surface", "time"} and np.all(d["kind"] == 0)
+    import xml.etree.ElementTree as ET
+    grids = ET.parse(out / "snapshots.xdmf").getroot().find("Domain/Grid")
+    spatial = grids.findall("Grid")
+    assert len(spatial) == len(frames) and all(g.get("CollectionType") == "Spatial" for g in spatial)
+    assert sum(int(g.find("Topology").get("NumberOfElements")) for g in spatial[1].findall("Grid")) == 1250
 
 @needs_mpi
 def test_bad_input_on_two_ranks_is_one_line():
@@ -264,9 +279,10 @@ def test_block_multigrid_across_ranks(tmp_path):
 @pytest.mark.slow
 def test_checkpoint_on_two_ranks_resumes_on_one_and_four(tmp_path):
     """A checkpoint written on 2 ranks is one whole-scene file: resumed on 1 and on 4 ranks, both continue as the
-    uninterrupted one-process run (within BOUND)."""
+    uninterrupted one-process run (within BOUND), and their snapshots (in parts while on several ranks) read back as
+    its frames."""
     base = ["-m", "taichi_mps", "hydrostatic", "--dim", "2", "--l0", "0.02", "--precision", "f64",
-            "--set", 'numerics.preconditioner="jacobi"', "--quiet"]
+            "--set", 'numerics.preconditioner="jacobi"', "--quiet", "--snapshots", "0.01"]
     full = tmp_path / "full"
     mpi(1, *base, "--t-end", "0.04", "--out", full)
     ref = _series(full / "probes.h5")
@@ -281,6 +297,15 @@ def test_checkpoint_on_two_ranks_resumes_on_one_and_four(tmp_path):
             assert np.max(np.abs(got[k] - ref[k])) <= BOUND * scale, k
         s = json.loads((part / "summary.json").read_text())
         assert s["ranks"] == n and s["status"] == "ok"
+        # the snapshots: written in parts on 2 ranks up to the checkpoint, then whole (1) or in 4 parts, read back
+        # as the one process's frames (a frame in parts missing or doubling a particle, or kept past the checkpoint
+        # on resume, changes the count or the times)
+        from taichi_mps.output import list_snapshots, read_snapshot
+        want, got = list_snapshots(full), list_snapshots(part)
+        assert [t for t, _ in got] == pytest.approx([t for t, _ in want]), (got, want)
+        for (_, a), (_, b) in zip(want, got):
+            xa, xb = read_snapshot(a)["x"], read_snapshot(b)["x"]
+            assert xa.shape == xb.shape and np.max(np.abs(xa - xb)) <= 1e-6
 
 
 def _series(path):
@@ -305,3 +330,35 @@ def test_halo_rows_gather_scatter_and_plan_guard(ti32):
         h.set_plan([np.array([1, 10])], [np.array([0, 1])])
     with pytest.raises(IndexError):
         h.set_plan([np.array([1])], [np.array([-1])])
+
+
+def test_grid_rebucket_follows_a_renumbering_and_guards_its_cells(ti32):
+    """A rank renumbers its particles at every layout and carries each one's cell of the step's last build with it
+    (grid.rebucket), so that the probes read the grid the step left: the cells' particle sets are the built ones
+    under the new ids (a stale grid names the old ids: the front and the fraction gauges then count the wrong
+    neighbours).  Cells outside the grid are refused on the host (the kernels index with them)."""
+    from taichi_mps.grid import NeighbourGrid
+    rng = np.random.default_rng(3)
+    N = 500
+    x = rng.uniform(0.0, 1.0, (N, 2)).astype(np.float32)
+    import taichi as ti
+    xf = ti.Vector.field(2, ti.f32, shape=N)
+    act = ti.field(ti.i32, shape=N)
+    xf.from_numpy(x)
+    act.fill(1)
+    g = NeighbourGrid(2, N, [0.0, 0.0], [1.0, 1.0], 0.1)
+    g.build(xf, act)
+
+    def sets(grid, ids=None):
+        start, parts = grid.cell_start.to_numpy(), grid.cell_particles.to_numpy()
+        ids = np.arange(N) if ids is None else ids
+        return [sorted(ids[parts[start[c]:start[c + 1]]]) for c in range(grid.ncell)]
+
+    built = sets(g)
+    perm = rng.permutation(N)                  # new id k holds old particle perm[k]
+    cells = g.particle_cell.to_numpy()[perm]
+    g.rebucket(cells)
+    assert sets(g, perm) == built
+    for bad in (np.full(N, g.ncell), np.full(N, -2), np.zeros(N - 1)):
+        with pytest.raises(IndexError):
+            g.rebucket(bad)

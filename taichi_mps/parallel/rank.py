@@ -337,6 +337,7 @@ class RankSolver:
         """After a step: send every owned particle to each rank whose zone holds it (its new owner among them), move
         the cuts when the ranks' loads drift apart, lay the zone out again and plan the CG's halo rows."""
         a = {name: f.to_numpy() for name, f, _ in self._fields()}
+        a["cell"] = self._cells_to_scene(self.local.grid.particle_cell.to_numpy())   # the step's last grid
         mine = np.nonzero(self.owned)[0]
         x = a["x"][mine, self.axis].astype(np.float64)
         active = a["active"][mine].astype(bool)
@@ -392,6 +393,10 @@ class RankSolver:
         solids = self.gid[self.cap_f:]
         if self._solids is None or not np.array_equal(solids, self._solids):
             self._set_solids(solids)
+        if "cell" in rec:                 # the step's last grid, under the new ids (the probes read it)
+            cells = np.full(self.n_local, -1, np.int64)
+            cells[slot] = np.where(rec["active"].astype(bool), self._cells_from_scene(rec["cell"]), -1)
+            self.local.grid.rebucket(cells)
         self.local.state.owned.from_numpy(self.owned.astype(np.int32))
         # the CG's halo rows: ask each owner for the rows of its particles this rank holds
         act = np.zeros(self.n_local, bool)
@@ -448,6 +453,35 @@ class RankSolver:
         self.refreshes += 1
         self.local.grid.n_excluded[None] = 0
 
+    def _cells_to_scene(self, cells):
+        """Local grid cell ids -> the scene grid's (the same cells: the box's columns are columns of the scene's
+        grid); -1 stays -1."""
+        cells = np.asarray(cells, np.int64)
+        out = np.full(len(cells), -1, np.int64)
+        ok = cells >= 0
+        shape = list(self.local.grid.shape)
+        idx = list(np.unravel_index(cells[ok], shape))
+        idx[self.axis] = idx[self.axis] + self.box[0]
+        shape[self.axis] = self.dec.ncell + 2
+        out[ok] = np.ravel_multi_index(idx, shape)
+        return out
+
+    def _cells_from_scene(self, cells):
+        """The scene grid's cell ids -> this rank's grid's (-1 outside its box)."""
+        cells = np.asarray(cells, np.int64)
+        out = np.full(len(cells), -1, np.int64)
+        shape = list(self.local.grid.shape)
+        scene = list(shape)
+        scene[self.axis] = self.dec.ncell + 2
+        ok = cells >= 0
+        idx = list(np.unravel_index(cells[ok], scene))
+        idx[self.axis] = idx[self.axis] - self.box[0]
+        inside = (idx[self.axis] >= 0) & (idx[self.axis] < shape[self.axis])
+        res = np.full(len(idx[0]), -1, np.int64)
+        res[inside] = np.ravel_multi_index([i[inside] for i in idx], shape)
+        out[ok] = res
+        return out
+
     def _rebuild(self, need, grow: bool):
         """The zone holds more particles of a kind than its block has slots (``grow``: HEADROOM over the counts
         ``need``), or it left its grid's box (the cuts moved): the rank rebuilds its local solver over the zone's box
@@ -501,6 +535,16 @@ class RankSolver:
             out[n] = np.zeros((self.N,) + first.shape[1:], first.dtype)
             for p in parts:
                 out[n][p["gid"]] = p[n]
+        return out
+
+    def owned_arrays(self) -> dict:
+        """This rank's owned particles (no messages): ``gid`` (global ids), the snapshot's fields and ``kind``."""
+        mine = np.nonzero(self.owned)[0]
+        out = {"gid": self.gid[mine]}
+        for n, f, _ in self._fields():
+            if n in ("x", "v", "p", "n", "surface", "active"):
+                out[n] = f.to_numpy()[mine]
+        out["kind"] = self.kind_g[out["gid"]]
         return out
 
     def output_arrays(self) -> dict | None:
