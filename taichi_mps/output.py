@@ -209,9 +209,10 @@ class SnapshotWriter:
             if parts is None:
                 grids.append(self._xdmf_grid(f"t{t!r}", t, name, self.count))
             else:                     # a frame in parts: a spatial collection of one grid per part
-                grids.append(f'   <Grid Name="t{t!r}" GridType="Collection" CollectionType="Spatial"><Time Value="{t!r}"/>'
-                             + "".join(self._xdmf_grid(f"t{t!r}p{r}", None, _part_name(name, r), n)
-                                       for r, n in enumerate(parts)) + "</Grid>")
+                inner = "".join(self._xdmf_grid(f"t{t!r}p{r}", None, _part_name(name, r), n)
+                                for r, n in enumerate(parts))
+                grids.append(f'   <Grid Name="t{t!r}" GridType="Collection" CollectionType="Spatial">'
+                             f'<Time Value="{t!r}"/>' + inner + "</Grid>")
         return ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
                 '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
                 + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")

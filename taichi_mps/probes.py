@@ -233,8 +233,8 @@ class ProbeSet:
         """Furthest centre along ``axis`` of a fluid particle with >= min_nb fluid neighbours; -1e30 if none.  An
         integer max over the f32 bits of x - lo >= 0 (reduce.max_nonneg; lo: the scene's lower corner on that axis,
         and a bucketed particle lies inside it): an f64 max into one address serialises on a GPU.  The f32
-        distance costs at most 2.4e-7 m in a tank up to 4 m long.  ``lo`` is the scene's corner, not a rank's grid's, so
-        that the rounding is the same on every rank count."""
+        distance costs at most 2.4e-7 m in a tank up to 4 m long.  ``lo`` is the scene's corner, not a rank's grid's,
+        so that the rounding is the same on every rank count."""
         self._imax[None] = -1
         for i in self.s.x:
             if self.s.active[i] and self.s.kind[i] == FLUID and self._mine(i):
@@ -308,8 +308,8 @@ class ProbeSet:
                 z = self.comm.allreduce(float(self._wave_gauge(*foot, *up, p.radius * self.l0)), "max")
                 out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
             elif p.kind == "front":
-                x = self.comm.allreduce(float(self._front(p.axis, p.min_neighbours, float(self.solver.origin[p.axis]))),
-                                        "max")
+                lo = float(self.solver.origin[p.axis])
+                x = self.comm.allreduce(float(self._front(p.axis, p.min_neighbours, lo)), "max")
                 if x > -1e29:
                     # measured from the (moving) upstream wall; a particle pressed against the far wall cannot put
                     # the front past the wall's inner face

@@ -242,7 +242,7 @@ def test_ranks_dambreak_to_impact(tmp_path, n):
     """The 2-D dam break (Buchner's tank) to t = 0.7 s, past the water's arrival at the far wall (t* = 2.7), with
     the load balance moving the cuts: the arrival time within two probe samples, the energies and the volume within
     3x the spread that renumbering the one process alone gives (measured: 2 ranks 8.7e-5 of the kinetic energy's
-    peak, 4 ranks 3.6e-3, renumbering 1.0e-2)."""
+    peak, 4 ranks 3.3e-3, renumbering 1.0e-2)."""
     res = agree(tmp_path, n, "dambreak", "--dim", "2", "--t-end", "0.7", "--balance-every", "20", "--reorder",
                 timeout=3000)
     assert res["status"] == ["ok", "ok"] and res["reorder"]["status"] == "ok"
@@ -362,3 +362,66 @@ def test_grid_rebucket_follows_a_renumbering_and_guards_its_cells(ti32):
     for bad in (np.full(N, g.ncell), np.full(N, -2), np.zeros(N - 1)):
         with pytest.raises(IndexError):
             g.rebucket(bad)
+
+
+@needs_mpi
+@pytest.mark.slow
+def test_memory_report_prices_the_ranks_as_they_run(tmp_path, ti32):
+    """``scaling --memory`` (each rank's field bytes as the layout starts, without running) against what the ranks
+    of a real run allocate: the 3-D dam break at l0 = 0.04 m on 2 ranks, one step, every rank's field bytes within
+    5 % of the report's (the multigrid's coarse levels round per box).  Catches a report that prices a layout the
+    ranks do not run (every wall on every rank, the grid over the whole tank: 1.3x and more here)."""
+    from taichi_mps.config import load_case
+    from taichi_mps.parallel import scaling
+    from taichi_mps.parallel.rank import start_plan
+    from taichi_mps.geometry import build_particles
+    case = load_case("dambreak", overrides=["numerics.l0=0.04"])
+    out = tmp_path / "run"
+    mpi(2, "-m", "taichi_mps", "dambreak", "--l0", "0.04", "--max-steps", "1", "--quiet", "--out", out)
+    par = json.loads((out / "summary.json").read_text())["parallel"]
+    assert sum(par["regrowths"]) == 0 and sum(par["rebuilds"]) == 0, par
+    plan = start_plan(case, build_particles(case), 2)
+    assert [list(c) for c in plan["caps"]] == par["slots"]
+    row = scaling.memory_table(case, [2])[0]
+    got = max(par["field_bytes"])
+    assert abs(got - row["rank_bytes_max"]) <= 0.05 * got, (par["field_bytes"], row)
+
+
+def test_fieldtree_frees_what_a_rebuild_drops(tmp_path):
+    """A rank that rebuilds its solver frees the old one's fields first (taichi_mps/fieldtree.py): ten builds of
+    a 50 MB field, each freed before the next, keep the process within a few builds' memory (held, they would add
+    500 MB), and the fields placed before and after stay usable (a tree destroyed with a live field in it, or a
+    field of the old build used again, fails here)."""
+    script = """
+import os, sys, numpy as np, taichi as ti
+ti.init(arch=ti.cpu, log_level=ti.ERROR)
+from taichi_mps import fieldtree
+rss = lambda: int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE') / 1e6
+@ti.kernel
+def fill(a: ti.template(), v: ti.f32):
+    for i in a:
+        a[i] = v
+keep = ti.field(ti.f32, shape=10)
+fill(keep, 3.0)
+trees, base = [], None
+for k in range(10):
+    fieldtree.free(trees)
+    def build():
+        a = ti.field(ti.f32, shape=12_500_000)
+        fill(a, k)
+        return a, ti.field(ti.f32, shape=10)
+    (a, b), trees = fieldtree.allocate(build)
+    assert trees and all(not t.destroyed for t in trees)
+    fill(b, 1.0)
+    assert a.to_numpy()[-1] == k and b.to_numpy()[0] == 1.0 and keep.to_numpy()[0] == 3.0
+    if k == 1:
+        base = rss()
+print(rss() - base)
+"""
+    path = tmp_path / "trees.py"           # a file: Taichi reads a kernel's source from it
+    path.write_text(script)
+    r = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                       env=_env())
+    assert r.returncode == 0, r.stderr[-2000:]
+    growth = float(r.stdout.strip().splitlines()[-1])
+    assert growth < 250.0, growth

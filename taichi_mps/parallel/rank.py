@@ -11,7 +11,8 @@ ghosts move between ranks as the fluid does (when the cuts move or the tank does
 besides its state -- its reference position in the tank's frame (a moving tank), its staircase flag (a mesh wall) --
 every rank knows from the scene, by global id; the wall normals are recomputed when the held solids change.  The
 slots are sized from the zone's own count of each kind with HEADROOM; a zone that outgrows them makes its rank
-rebuild its local solver with larger blocks (``regrowths`` in the summary).  Likewise the rank's neighbour grid, and
+rebuild its local solver with larger blocks (``regrowths`` in the summary; the old solver's fields are freed first,
+taichi_mps/fieldtree.py).  Likewise the rank's neighbour grid, and
 the multigrid's levels on its cells, cover only the zone's cell columns of the scene's grid (its box, with
 BOX_MARGIN to spare): when the cuts move the zone out of the box the rank rebuilds over the new box (``rebuilds``).
 
@@ -32,6 +33,7 @@ import time
 import numpy as np
 import taichi as ti
 
+from .. import fieldtree
 from ..errors import CaseError, SimulationError
 from ..geometry import FLUID, GHOST, WALL, ParticleSet, build_particles
 from ..solver import MPSSolver
@@ -44,12 +46,16 @@ BALANCE_THRESHOLD = 1.05
 WORK = np.array([1.0, 0.5, 1.0 / 6.0])
 MOTION_MARGIN = 1.0      # l0 of motion within one step allowed for in the halo (max_courant <= 1 holds it)
 # slots per kind: the rank's zone's count times HEADROOM plus SLACK (the load balance keeps the zones' loads within
-# BALANCE_THRESHOLD of each other; a zone that outgrows its slots regrows them, see RankSolver._regrow)
+# BALANCE_THRESHOLD of each other; a zone that outgrows its slots regrows them, see RankSolver._rebuild)
 HEADROOM = 1.1
 SLACK = 32
 # a rank's neighbour grid (and the multigrid's levels on it) covers its zone's cell columns widened by this fraction of
 # its slab's (at least 2 columns) on each side, so that the cuts can move that far before the rank rebuilds
 BOX_MARGIN = 0.2
+# a load balance moves the cuts only as far as every zone stays inside its grid box, unless that leaves the largest
+# rank's work above this times the mean: then the cuts go where the work says and the ranks whose zones left their
+# boxes rebuild (a rebuild frees the old solver's fields but compiles every kernel again)
+REBUILD_IMBALANCE = 1.15
 
 
 def halo_width(case) -> float:
@@ -103,7 +109,8 @@ def grid_box(dec, r: int) -> tuple:
 def start_plan(case, particles, size: int) -> dict:
     """The decomposition a run on ``size`` ranks starts with (slabs along the longest horizontal axis, cut on grid
     cells, balanced on the work of the initial particles) and the slots per kind it lays out: ``axis``, ``halo``
-    (W), ``dec``, ``held`` and ``owned`` [rank, kind], ``caps`` [rank][kind] and the grids' ``boxes`` [rank] (each rank sizes its blocks from its own zone).  Needs no ranks (the memory report uses it)."""
+    (W), ``dec``, ``held`` and ``owned`` [rank, kind], ``caps`` [rank][kind] (each rank sizes its blocks from its
+    own zone) and the grids' ``boxes`` [rank].  Needs no ranks (the memory report uses it)."""
     g = particles
     lo, hi = np.asarray(g.domain_lo, float), np.asarray(g.domain_hi, float)
     # slabs along the longest horizontal axis: a free-surface flow is layered by gravity, and its load moves along
@@ -223,11 +230,14 @@ class RankSolver:
                                             self.dec.origin + self.box[1] * self.dec.h)
         xl = np.tile(0.5 * (lo + hi), (len(kind), 1))
         local_set = ParticleSet(x=xl, kind=kind, domain_lo=lo, domain_hi=hi)
-        self.local = MPSSolver(self.case, particles=local_set, dist=self)
+        if old is not None:                  # the old solver's fields go before the new ones are placed
+            clock = (old.t, old.step_count, old.timer, old.last_vmax, old.last_amax, old.last_rel_speed)
+            self.local = None
+            fieldtree.free(self._trees)
+        self.local, self._trees = fieldtree.allocate(lambda: MPSSolver(self.case, particles=local_set, dist=self))
         if old is not None:
             loc = self.local
-            loc.t, loc.step_count, loc.timer = old.t, old.step_count, old.timer
-            loc.last_vmax, loc.last_amax, loc.last_rel_speed = old.last_vmax, old.last_amax, old.last_rel_speed
+            loc.t, loc.step_count, loc.timer, loc.last_vmax, loc.last_amax, loc.last_rel_speed = clock
         self.n_local = self.local.N
         self.rows_local = self.local.ppe.rows
         self.halo_rows = HaloRows(self.comm, self.rows_local, self.local.real)
@@ -345,7 +355,7 @@ class RankSolver:
         if (self.size > 1 and self.balance_every > 0 and self.local.step_count % self.balance_every == 0
                 and self.dec.imbalance(self.owned_counts) > self.balance_threshold):
             hist = self.comm.allreduce(work_hist(self.dec, x[active], kind[active]))
-            self.dec.cells = self.dec.balance(hist)
+            self.dec.cells = self._cuts_within_boxes(hist)
             self.rebalances += 1
         new_owner = self.dec.owner(x)
         new_owner[~active] = self.rank      # excluded particles stay where they are
@@ -363,8 +373,8 @@ class RankSolver:
 
     def _layout(self, ids, rec: dict, owned: np.ndarray, gids=None):
         """Write the zone's particles (records ``rec`` with global ids ``ids`` or ``gids``) into the local fields:
-        each kind into its block of slots, owned first, each group by global id.  A zone that outgrows a block
-        regrows the blocks on every rank first."""
+        each kind into its block of slots, owned first, each group by global id.  A zone that outgrows a block, or
+        leaves the grid's box, makes this rank rebuild its local solver first."""
         gids = np.asarray(ids if gids is None else gids, np.int64)
         kind = self.kind_g[gids]
         groups = []
@@ -432,7 +442,8 @@ class RankSolver:
         n_own = int(np.count_nonzero(self.owned))
         loads = self.comm.allgather((own_work, n_excl, len(f_idx), n_own_f, n_own,
                                      (self.cap_f, self.cap_w, self.cap_g), self.regrowths, self.field_bytes,
-                                     tuple(int(c) for c in self._held), self.rebuilds))
+                                     tuple(int(c) for c in self._held), self.rebuilds, self.box))
+        self.boxes = [tuple(l[10]) for l in loads]
         self.rank_held = [list(l[8]) for l in loads]
         self.rank_slots = [list(l[5]) for l in loads]
         self.rank_regrowths = [int(l[6]) for l in loads]
@@ -452,6 +463,27 @@ class RankSolver:
         self.imbalance_sum += imb
         self.refreshes += 1
         self.local.grid.n_excluded[None] = 0
+
+    def _cuts_within_boxes(self, hist) -> np.ndarray:
+        """The balanced cuts for the work per column ``hist``, each held where every zone stays inside its rank's
+        grid box (no rank rebuilds), unless that leaves the largest rank's work above REBUILD_IMBALANCE x the mean:
+        then the balanced cuts as they are (the ranks whose zones leave their boxes rebuild).  Every rank takes the
+        same decision (the histogram and the boxes are known to all)."""
+        cells = self.dec.balance(hist)
+        w = int(math.ceil(self.halo / self.dec.h)) + 1    # a zone's reach past its slab, and the step's column
+        held = cells.copy()
+        for k in range(1, self.size):         # cut k closes rank k - 1's slab and opens rank k's
+            lo = self.boxes[k][0] + w
+            hi = self.boxes[k - 1][1] - w
+            if lo <= hi:
+                held[k] = min(max(held[k], lo, held[k - 1] + 1), hi)
+        held[1:-1] = np.minimum(held[1:-1], self.dec.ncell - (self.size - np.arange(1, self.size)))
+        ok = bool(np.all(np.diff(held) >= 1))
+        cum = np.concatenate([[0.0], np.cumsum(hist)])
+        loads = cum[held[1:]] - cum[held[:-1]]
+        if ok and self.dec.imbalance(loads) <= REBUILD_IMBALANCE:
+            return held
+        return cells
 
     def _cells_to_scene(self, cells):
         """Local grid cell ids -> the scene grid's (the same cells: the box's columns are columns of the scene's
@@ -581,7 +613,8 @@ class RankSolver:
                 # [fluid, wall, ghost] particles each rank's zone holds and its slots, its regrowths and rebuilds
                 # for a zone that left its grid's box, its fields' bytes and owned particles at
                 # the last layout, and the largest bytes per owned particle of any rank at any layout
-                "held": self.rank_held, "slots": self.rank_slots, "regrowths": self.rank_regrowths, "rebuilds": self.rank_rebuilds, "field_bytes": self.rank_field_bytes,
+                "held": self.rank_held, "slots": self.rank_slots, "regrowths": self.rank_regrowths,
+                "rebuilds": self.rank_rebuilds, "field_bytes": self.rank_field_bytes,
                 "owned": self.rank_owned, "field_bytes_per_owned_max": self.bytes_per_owned_max,
                 "fluid_slots_per_rank": max(c[0] for c in self.rank_slots),
                 "wall_slots_per_rank": max(c[1] for c in self.rank_slots),

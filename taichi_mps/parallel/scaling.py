@@ -102,7 +102,8 @@ def memory_table(case, ranks) -> list:
     per = np.array([bf, bw, bg])
     g = build_particles(case)
     n_kind = np.bincount(g.kind, minlength=3)[:3]
-    one = float(np.dot(per, n_kind) + b0) / len(g.kind)
+    # one process has no owned mask (the small solvers, built as a rank's, have one: an i32 per particle)
+    one = float(np.dot(per, n_kind) + b0) / len(g.kind) - 4.0
     rows = []
     for r in ranks:
         plan = start_plan(case, g, r)
