@@ -147,6 +147,7 @@ def test_rigid_rotation_in_a_mesh_cylinder_has_no_divergence(ti64, monkeypatch):
     np.testing.assert_allclose(fn, np.broadcast_to([0.0, 0.0, 1.0], fn.shape), atol=1e-9)
     assert (np.abs(nrm[floor]).sum(axis=1) > 0).sum() >= floor.sum() // 2   # the floor keeps its normals
     # with the staircase normals (the bug): a divergence where the fluid slides along the curved wall
-    monkeypatch.setattr(MPSSolver, "_staircase", lambda self, case: None)
+    import taichi_mps.solver as solver_module
+    monkeypatch.setattr(solver_module, "solid_staircase", lambda case, x_solid: None)
     _, bad = rotating(MPSSolver)
     assert np.abs(bad[fl]).max() > 1e-2
