@@ -303,9 +303,11 @@ def test_checkpoint_on_two_ranks_resumes_on_one_and_four(tmp_path):
         from taichi_mps.output import list_snapshots, read_snapshot
         want, got = list_snapshots(full), list_snapshots(part)
         assert [t for t, _ in got] == pytest.approx([t for t, _ in want]), (got, want)
-        for (_, a), (_, b) in zip(want, got):
-            xa, xb = read_snapshot(a)["x"], read_snapshot(b)["x"]
-            assert xa.shape == xb.shape and np.max(np.abs(xa - xb)) <= 1e-6
+        for (_, a), (_, b) in zip(want, got):   # the same particles at the same places (one process renumbers
+            xa, xb = read_snapshot(a)["x"], read_snapshot(b)["x"]    # its fluid in cell order: match by place)
+            assert xa.shape == xb.shape
+            near = np.min(np.linalg.norm(xa[:, None, :] - xb[None, :, :], axis=2), axis=1)
+            assert np.max(near) <= 1e-6, np.max(near)
 
 
 def _series(path):
