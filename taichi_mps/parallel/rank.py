@@ -488,30 +488,32 @@ class RankSolver:
     def _cells_to_scene(self, cells):
         """Local grid cell ids -> the scene grid's (the same cells: the box's columns are columns of the scene's
         grid); -1 stays -1."""
-        cells = np.asarray(cells, np.int64)
-        out = np.full(len(cells), -1, np.int64)
-        ok = cells >= 0
-        shape = list(self.local.grid.shape)
-        idx = list(np.unravel_index(cells[ok], shape))
-        idx[self.axis] = idx[self.axis] + self.box[0]
-        shape[self.axis] = self.dec.ncell + 2
-        out[ok] = np.ravel_multi_index(idx, shape)
-        return out
+        local, scene = self._cell_shapes()
+        return self._recode_cells(cells, local, scene, self.box[0])
 
     def _cells_from_scene(self, cells):
         """The scene grid's cell ids -> this rank's grid's (-1 outside its box)."""
+        local, scene = self._cell_shapes()
+        return self._recode_cells(cells, scene, local, -self.box[0])
+
+    def _cell_shapes(self):
+        """The local grid's shape and the scene grid's as this rank numbers it (the local one with the axis whole,
+        two columns to spare for the rounding of a box's edges)."""
+        local = list(self.local.grid.shape)
+        scene = list(local)
+        scene[self.axis] = self.dec.ncell + 2
+        return local, scene
+
+    def _recode_cells(self, cells, src, dst, shift: int):
+        """Cell ids of the grid of shape ``src`` -> those of the grid ``dst``, the column along the axis moved by
+        ``shift``; -1 where there is no cell or it falls outside ``dst``."""
         cells = np.asarray(cells, np.int64)
         out = np.full(len(cells), -1, np.int64)
-        shape = list(self.local.grid.shape)
-        scene = list(shape)
-        scene[self.axis] = self.dec.ncell + 2
-        ok = cells >= 0
-        idx = list(np.unravel_index(cells[ok], scene))
-        idx[self.axis] = idx[self.axis] - self.box[0]
-        inside = (idx[self.axis] >= 0) & (idx[self.axis] < shape[self.axis])
-        res = np.full(len(idx[0]), -1, np.int64)
-        res[inside] = np.ravel_multi_index([i[inside] for i in idx], shape)
-        out[ok] = res
+        ok = np.nonzero(cells >= 0)[0]
+        idx = list(np.unravel_index(cells[ok], src))
+        idx[self.axis] = idx[self.axis] + shift
+        inside = (idx[self.axis] >= 0) & (idx[self.axis] < dst[self.axis])
+        out[ok[inside]] = np.ravel_multi_index([i[inside] for i in idx], dst)
         return out
 
     def _rebuild(self, need, grow: bool):
@@ -551,36 +553,40 @@ class RankSolver:
             raise SimulationError(first)
 
     # -- gathered outputs ------------------------------------------------------------------------------------------
+    # the particle fields of a snapshot or a rendered frame
+    _OUTPUT = ("x", "v", "p", "n", "surface", "active")
+
+    def _owned_part(self, names=None) -> dict:
+        """This rank's owned particles (no messages): ``gid`` (their global ids) and the fields ``names`` (all)."""
+        mine = np.nonzero(self.owned)[0]
+        part = {"gid": self.gid[mine]}
+        for n, f, _ in self._fields():
+            if names is None or n in names:
+                part[n] = f.to_numpy()[mine]
+        return part
+
     def gather_arrays(self, names=None) -> dict | None:
         """Whole-scene arrays of the owned particles of every rank, in global order, on rank 0 (None elsewhere)."""
-        mine = np.nonzero(self.owned)[0]
-        fields = [(n, f) for n, f, _ in self._fields() if names is None or n in names]
-        part = {"gid": self.gid[mine]}
-        for n, f in fields:
-            part[n] = f.to_numpy()[mine]
-        parts = self.comm.gather(part, root=0)
+        parts = self.comm.gather(self._owned_part(names), root=0)
         if self.rank != 0:
             return None
         out = {}
-        for n, _ in fields:
-            first = parts[0][n]
+        for n, first in parts[0].items():
+            if n == "gid":
+                continue
             out[n] = np.zeros((self.N,) + first.shape[1:], first.dtype)
             for p in parts:
                 out[n][p["gid"]] = p[n]
         return out
 
     def owned_arrays(self) -> dict:
-        """This rank's owned particles (no messages): ``gid`` (global ids), the snapshot's fields and ``kind``."""
-        mine = np.nonzero(self.owned)[0]
-        out = {"gid": self.gid[mine]}
-        for n, f, _ in self._fields():
-            if n in ("x", "v", "p", "n", "surface", "active"):
-                out[n] = f.to_numpy()[mine]
+        """This rank's owned particles for its part of a snapshot: ``gid``, the output fields and ``kind``."""
+        out = self._owned_part(self._OUTPUT)
         out["kind"] = self.kind_g[out["gid"]]
         return out
 
     def output_arrays(self) -> dict | None:
-        a = self.gather_arrays(("x", "v", "p", "n", "surface", "active"))
+        a = self.gather_arrays(self._OUTPUT)
         if a is not None:
             a["kind"] = self.particles.kind.astype(np.int32)
         return a
