@@ -78,6 +78,24 @@ mesh_timing() {
 }
 
 case $part in
+s10)  # (~5 min) the multigrid on occupied cells only: the CUDA test; this code against 0bc5d1d (in .old/, carried:
+      # git archive 0bc5d1d taichi_mps cases | tar -x -C .old) at the paper's size and at 9.8 M particles
+  w=/tmp/w; mkdir -p $w
+  cuda_test 100
+  bench_new_old $w 10 2 70
+  for code in new old; do
+    dir=.; [ $code = old ] && dir=.old
+    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 100 python3 -m taichi_mps bench dambreak --l0 0.0045 --archs cuda \
+      --steps 3 --warmup 1 --out $w/bench-l0_0.0045-$code 2>&1 | grep -v "^\[Taichi\]")
+  done
+  tar czf "$out/s10.tgz" -C $w .
+  ;;
+s9)  # (~3 min) the paper's 3-D dam break with the wall sensors to t = 1.4 s and 3-D still water, their files in one
+     # tarball (at most 8 files come back from $OUT)
+  paper3d_sensors_and_still3d ${S6_RUN_S:-170}
+  tar czf "$out/s9.tgz" -C "$out" dambreak3d-sensors-0.01-default hydrostatic3d-0.0125
+  rm -rf "$out/dambreak3d-sensors-0.01-default" "$out/hydrostatic3d-0.0125"
+  ;;
 runs)
   python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee "$out/test_cuda.txt"
   for l0 in 0.02 0.01; do

@@ -7,8 +7,13 @@ taichi_mps/parallel/rank.py) would hold the old solver's memory until the run en
 whatever kernels it launched) is returned to the caller, and ``free(trees)`` destroys them (Taichi then recompiles
 every kernel on its next launch).  It reaches into Taichi 1.7's root-finalisation (``PyTaichi.materialize_root_fb``);
 where that is not there it builds as usual and returns no trees (the memory then stays allocated).
+
+Captures nest: a tree made inside an inner ``allocate`` (a preconditioner that places its slots apart, built
+inside a rank's solver) belongs to the outer one's trees as well, so freeing the outer frees it too.
 """
 from taichi.lang import impl
+
+_OPEN = []      # the tree lists of the captures under way, outermost first
 
 
 def allocate(build):
@@ -28,15 +33,22 @@ def allocate(build):
             return
         if rt.prog.config().debug:
             impl.root._allocate_adjoint_checkbit()
-        trees.append(impl.root.finalize(raise_warning=False))
+        tree = impl.root.finalize(raise_warning=False)
+        for held in _OPEN:
+            held.append(tree)
         impl._root_fb = FieldsBuilder()
 
-    cls.materialize_root_fb = staticmethod(finalize)
+    outermost = not _OPEN
+    _OPEN.append(trees)
+    if outermost:
+        cls.materialize_root_fb = staticmethod(finalize)
     try:
         out = build()
         finalize()
     finally:
-        cls.materialize_root_fb = orig
+        _OPEN.pop()
+        if outermost:
+            cls.materialize_root_fb = orig
     return out, trees
 
 

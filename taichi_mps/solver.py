@@ -506,6 +506,8 @@ class MPSSolver:
             self._raise_nonfinite(st["nonfinite_id"], self.PHASE_NAMES[st["nonfinite_phase"]])
         if st["max_row"] > self.ppe.K:
             raise self.ppe.overflow(st["max_row"])
+        if st["pc_short"] > 0:               # this step's cycle left some cells out: more slots for the next
+            self.ppe.pc.regrow()
         stats.max_row, stats.unknowns = st["max_row"], st["n_unknown"]
         excluded = st["step_new"]
         vmax = st["max_speed"] if st["max_speed"] < 3.0e38 else math.nan
@@ -545,7 +547,7 @@ class MPSSolver:
                               "snapshot or checkpoint; reduce numerics.dt or check the case")
 
     STATUS = ("step_new", "nonfinite_phase", "nonfinite_id", "max_row", "n_unknown", "max_speed_bits", "max_acc_bits",
-              "max_rel_bits")
+              "max_rel_bits", "pc_short")
 
     @ti.kernel
     def _pack_status(self):
@@ -557,6 +559,8 @@ class MPSSolver:
         self._status[5] = self._reduce[None]
         self._status[6] = self._reduce_acc[None]
         self._status[7] = self._reduce_rel[None]
+        if ti.static(hasattr(self.ppe.pc, "short")):    # the multigrid had fewer aggregate slots than cells
+            self._status[8] = self.ppe.pc.short[None]
 
     def _read_status(self) -> dict:
         """Everything the host needs of a step in one device read: excluded particles, a non-finite position, the

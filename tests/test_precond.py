@@ -30,8 +30,8 @@ def _galerkin(A, agg, n):
 
 
 def _stencil_as_matrix(mg, level):
-    """Level ``level``'s stored 3^D stencil as a dense matrix over its cells."""
-    S = mg.S[level].to_numpy()
+    """Level ``level``'s stored 3^D stencils (on its aggregates) as a dense matrix over all its cells."""
+    S = mg.stencil(level)
     shape, n, D = mg.shapes[level], mg.sizes[level], mg.D
     out = np.zeros((n, n))
     coords = np.array(np.unravel_index(np.arange(n), shape)).T
@@ -190,3 +190,68 @@ def test_auto_picks_by_the_cg_path(ti64):
     assert MPSSolver(resolve(raw, 2), gpu_path=True).ppe.pc.name == "multigrid"
     raw["numerics"]["preconditioner"] = "jacobi"
     assert MPSSolver(resolve(raw, 2)).ppe.pc.name == "jacobi"
+
+
+@pytest.mark.parametrize("pc", ["multigrid", "additive"])
+def test_cells_past_the_slots_are_left_out_and_regrown(ti64, pc):
+    """Aggregates are stored for occupied cells only, in slots sized from the rows (precond/multigrid.py).  With
+    too few slots on every level (forced here), the cells past them are left out: the cycle must still be a
+    symmetric positive definite operator (P with zero rows there), never read a left-out cell's slot (an index
+    Taichi does not check: a wrong guard reads another aggregate's values, and M turns non-symmetric or
+    indefinite), and the CG must still give the dense answer; ``short`` reports it, and after ``regrow`` every
+    occupied cell is an aggregate again and the stencils are the Galerkin products of the dense matrix."""
+    s = _solver(2, 0.025, preconditioner=pc, cg_serial_below=0)
+    mg = s.ppe.pc
+    A, b, idx = ppe_system(s, 1e-3)
+    wanted = mg.wanted.to_numpy()
+    assert mg.short[None] == 0 and np.all(mg.n_agg.to_numpy() == wanted)
+    assert mg.caps[0] < mg.sizes[0]          # fewer slots than cells even here: only occupied cells are stored
+    mg._place([max(2, int(w) // 3) for w in wanted])
+    s.ppe.assemble(1e-3)
+    assert mg.short[None] > 0 and np.all(mg.n_agg.to_numpy() < wanted)
+    M = _preconditioner_matrix(s, idx)
+    np.testing.assert_allclose(M, M.T, rtol=1e-10, atol=1e-12 * np.abs(M).max())
+    assert np.linalg.eigvalsh(0.5 * (M + M.T)).min() > 0
+    s.state.p.fill(0.0)
+    assert s.ppe.cg().converged
+    ref = np.linalg.solve(A, b)
+    np.testing.assert_allclose(s.state.p.to_numpy()[idx], ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
+    caps = mg.regrow()
+    assert all(c >= w for c, w in zip(caps, wanted)) and mg.regrowths == 1
+    s.ppe.assemble(1e-3)
+    assert mg.short[None] == 0 and np.all(mg.n_agg.to_numpy() == wanted)
+    Ac = _galerkin(A, _cells(s, idx), mg.sizes[0])
+    np.testing.assert_allclose(_stencil_as_matrix(mg, 0), Ac, rtol=1e-12, atol=1e-12 * np.abs(Ac).max())
+
+
+def test_a_step_that_runs_short_of_slots_regrows_them(ti64):
+    """The solver reads ``short`` with its step's status and regrows the slots for the next step (counted in
+    ``regrowths``); the step itself completes with the cells it had room for.  Catches a shortfall that is never
+    reported (a run that silently drops the coarse correction of part of its water for good)."""
+    s = _solver(2, 0.025, cg_serial_below=0)
+    mg = s.ppe.pc
+    s.build_grid()
+    s.step(1e-3)
+    wanted = mg.wanted.to_numpy()
+    mg._place([max(2, int(w) // 3) for w in wanted])
+    info = s.step(1e-3)
+    assert info.cg.converged and mg.regrowths == 1 and all(c >= w for c, w in zip(mg.caps, wanted))
+    s.step(1e-3)
+    assert mg.short[None] == 0 and mg.regrowths == 1
+
+
+def test_multigrid_memory_goes_with_the_water_not_the_tank(ti64):
+    """The same water in a taller tank (twice the cells): the aggregates' slots (sized from the rows) do not change, only
+    the 4-byte cell maps of the levels grow with the cells.  Catches storage that goes back to one stencil per
+    cell of the grid (about 30 words a cell in 3-D, most of them over air)."""
+    small = _solver(2, 0.025)
+    raw = {**RAW, "geometry": {**RAW["geometry"], "tank": [0.8, 0.3, 2.0]},
+           "numerics": {**RAW["numerics"], "l0": 0.025}}
+    tall = MPSSolver(resolve(raw, 2))
+    a, b = small.ppe.pc, tall.ppe.pc
+    assert b.sizes[0] > 1.8 * a.sizes[0]
+    walls = tall.ppe.rows - small.ppe.rows          # the taller side walls' rows (most of them dry)
+    assert b.caps[0] <= a.caps[0] + 0.25 * walls + 1 and b.caps[0] < 0.4 * b.sizes[0]
+    # what one stencil per cell of the first level would add for the new cells alone
+    dense = (b.M + 3) * 8 * (b.sizes[0] - a.sizes[0])
+    assert b.memory_bytes() - a.memory_bytes() < 0.6 * dense

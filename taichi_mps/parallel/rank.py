@@ -233,7 +233,7 @@ class RankSolver:
         if old is not None:                  # the old solver's fields go before the new ones are placed
             clock = (old.t, old.step_count, old.timer, old.last_vmax, old.last_amax, old.last_rel_speed)
             self.local = None
-            fieldtree.free(self._trees)
+            fieldtree.free(self._trees + list(getattr(old.ppe.pc, "trees", [])))   # a regrown multigrid's too
         self.local, self._trees = fieldtree.allocate(lambda: MPSSolver(self.case, particles=local_set, dist=self))
         if old is not None:
             loc = self.local

@@ -4,10 +4,21 @@ Aggregates.  The first coarse level has one unknown per cell of the neighbour gr
 particles) that the cell holds, about (re/l0)^D: 9 in 3-D (re = 2.1 l0), 9.6 in 2-D (re = 3.1 l0).  The prolongation P is
 piecewise constant (a particle takes its cell's value), so the Galerkin operator A_1 = P^T A P is a sum of A's
 entries: A_1[I, J] = sum of A_ij over i in cell I, j in cell J.  The cell size is the largest effective radius, so a
-cell couples only to the 3^D cells around it: A_1 is a 3^D-point stencil on the dense cell grid, stored slot-major
-(``S[o, I]``, the coefficient of cell I towards the cell at offset o).  Each further level merges 2^D cells into
+cell couples only to the 3^D cells around it: A_1 is a 3^D-point stencil on the cell grid, stored slot-major
+(``S[o, k]``, the coefficient of aggregate k towards the cell at offset o).  Each further level merges 2^D cells into
 one the same way (A_{l+1} = P^T A_l P, again a 3^D stencil) until a level has at most ``coarsest`` cells.  Setup is
 one kernel per step: a pass over the cells, which gather their rows of A, and one pass per level.
+
+Storage.  Only the cells that hold an unknown are aggregates: each level numbers its occupied cells in cell order
+(a prefix sum over the level's cells, every step in the setup), and stores stencils and vectors for those alone,
+through a map from each cell to its aggregate (-1: none).  A tank is mostly air, and a rank's box may be: the dense
+cells cost 4 bytes each (the map), an aggregate (M + 4) words.  The aggregates' slots are sized from the PPE rows:
+``OCCUPANCY`` of them on the first level (bulk water holds (re/l0)^D, about 9, rows per cell; thin layers, spray and
+the surface hold fewer), and 2^(1-D) of the level below on each coarser one (2^-D for a block of water, 2^(1-D)
+for a layer one cell thick).  A level with more occupied cells than slots leaves the cells past its slots out of
+its aggregates: their rows get only the Jacobi sweeps (P has zero rows there, so M stays symmetric positive
+definite: the step is right, its CG a little slower); ``short`` tells the solver, which regrows the slots after the
+step (``regrow``: REGROW times what every level asked, the old slots' fields freed, the kernels compiled again).
 
 Cycle.  A symmetric V-cycle, z = M r, with one damped-Jacobi sweep (weight omega) before and after each coarse
 correction, the first from zero, and one Jacobi sweep from zero on the coarsest level:
@@ -36,7 +47,15 @@ CG as is (cg_serial.py).
 """
 import math
 
+import numpy as np
 import taichi as ti
+
+from .. import fieldtree
+
+SCAN_CHUNK = 1024     # cells per thread of the aggregates' prefix sum
+OCCUPANCY = 0.25      # first-level aggregate slots per PPE row (see the module's doc)
+CAP_SLACK = 64        # slots added to each level's share
+REGROW = 1.25         # a regrowth gives every level this many times the slots it asked for
 
 
 @ti.data_oriented
@@ -44,11 +63,14 @@ class CellMultigrid:
     name = "multigrid"
     inline = False
 
-    def __init__(self, ppe, omega: float = 0.8, correction: float = 1.8, coarsest: int = 64, additive: bool = False):
+    def __init__(self, ppe, omega: float = 0.8, correction: float = 1.8, coarsest: int = 64, additive: bool = False,
+                 occupancy: float = OCCUPANCY):
         if not 0.0 < omega <= 1.0:
             raise ValueError(f"multigrid omega must be in (0, 1], got {omega}")
         if not 0.0 < correction < 2.0:
             raise ValueError(f"multigrid correction must be in (0, 2), got {correction}")
+        if not occupancy > 0.0:
+            raise ValueError(f"multigrid occupancy must be > 0, got {occupancy}")
         self.ppe = ppe
         s, grid = self.ppe.s, self.ppe.grid
         self.D = D = s.dim
@@ -69,18 +91,64 @@ class CellMultigrid:
         self.shapes = shapes               # level 0 = the neighbour grid's cells
         self.L = len(shapes)
         self.sizes = [math.prod(sh) for sh in shapes]
-        self.S = [ti.field(s.real, shape=(self.M, n)) for n in self.sizes]   # stencils
-        self.bc = [ti.field(s.real, shape=n) for n in self.sizes]            # right-hand sides
-        self.ec = [ti.field(s.real, shape=n) for n in self.sizes]            # answers
-        self.yc = [ti.field(s.real, shape=n) for n in self.sizes[:-1]]       # pre-smoothed values
-        # where level l's down-loop puts level l + 1's pre-smoothed value: on the coarsest level, that is its answer
-        self.ynext = [self.yc[l + 1] if l + 2 < self.L else self.ec[l + 1] for l in range(self.L - 1)]
+        self.nchunks = [(n + SCAN_CHUNK - 1) // SCAN_CHUNK for n in self.sizes]
         # flat index of cell c on level l = c . strides[l] (row-major, as the neighbour grid numbers its cells)
         self.strides = [tuple(math.prod(sh[a + 1:]) for a in range(D)) for sh in shapes]
+        self.idx = [ti.field(ti.i32, shape=n) for n in self.sizes]   # cell -> its aggregate (-1: none)
+        self.n_agg = ti.field(ti.i32, shape=self.L)      # aggregates of each level (at most its slots)
+        self.wanted = ti.field(ti.i32, shape=self.L)     # occupied cells of each level (its aggregates if it had room)
+        self.short = ti.field(ti.i32, shape=())          # > 0: a level had more occupied cells than slots
+        self.chunk = ti.field(ti.i32, shape=self.nchunks[0] + 1)    # the prefix sum's chunk totals
+        caps = [min(self.sizes[0], int(math.ceil(occupancy * R)) + CAP_SLACK)]
+        for n in self.sizes[1:]:
+            caps.append(min(n, int(math.ceil(caps[-1] / 2 ** (D - 1))) + CAP_SLACK))
+        self.regrowths = 0
+        self.trees = []                    # the SNode trees of the aggregates' fields (freed by a regrowth)
+        self._place(caps)
+
+    def _place(self, caps):
+        """(Re)allocate the aggregates' fields for ``caps`` slots per level, in SNode trees of their own."""
+        if self.trees:
+            fieldtree.free(self.trees)     # also makes Taichi compile every kernel again (the sizes change)
+        self.caps = [int(c) for c in caps]
+
+        def alloc():
+            real, M = self.real, self.M
+            self.cells = [ti.field(ti.i32, shape=c) for c in self.caps]         # aggregate -> its cell
+            self.S = [ti.field(real, shape=(M, c)) for c in self.caps]          # stencils
+            self.bc = [ti.field(real, shape=c) for c in self.caps]              # right-hand sides
+            self.ec = [ti.field(real, shape=c) for c in self.caps]              # answers
+            self.yc = [ti.field(real, shape=c) for c in self.caps[:-1]]         # pre-smoothed values
+        _, self.trees = fieldtree.allocate(alloc)
+        if not self.trees:                 # fields Taichi could not place apart: recompile for the new ones
+            from taichi.lang import impl
+            impl.get_runtime().clear_compiled_functions()
+        # where level l's down-loop puts level l + 1's pre-smoothed value: on the coarsest level, that is its answer
+        self.ynext = [self.yc[l + 1] if l + 2 < self.L else self.ec[l + 1] for l in range(self.L - 1)]
+
+    def regrow(self) -> list:
+        """After a setup that found more occupied cells than slots (``short`` > 0): REGROW times what the levels
+        asked, scaled by the worst level's shortfall (a coarse level saw only the fine level's kept cells).  The
+        next step's kernels compile again.  Returns the new slots."""
+        wanted = self.wanted.to_numpy().astype(np.float64)
+        f = max(1.0, float(np.max(wanted / np.maximum(self.caps, 1))))
+        caps = [min(n, max(c, int(math.ceil(REGROW * f * max(w, c))) + CAP_SLACK))
+                for n, c, w in zip(self.sizes, self.caps, wanted)]
+        self._place(caps)
+        self.regrowths += 1
+        return caps
 
     def memory_bytes(self) -> int:
         w = 8 if self.real == ti.f64 else 4
-        return w * ((1 if self.additive else 2) * max(self.ppe.rows, 1) + sum((self.M + 3) * n for n in self.sizes))
+        fine = (1 if self.additive else 2) * max(self.ppe.rows, 1)
+        return w * (fine + sum((self.M + 3) * c for c in self.caps)) + 4 * (sum(self.sizes) + sum(self.caps))
+
+    def stencil(self, level: int) -> np.ndarray:
+        """Level ``level``'s stencils as (3^D, cells of the level), 0 for a cell with no aggregate (tests)."""
+        n = int(self.n_agg.to_numpy()[level])
+        out = np.zeros((self.M, self.sizes[level]))
+        out[:, self.cells[level].to_numpy()[:n]] = self.S[level].to_numpy()[:, :n]
+        return out
 
     # -- cell arithmetic (level shapes are compile-time constants) -------------------------------------------------
     @ti.func
@@ -131,9 +199,23 @@ class CellMultigrid:
         return on
 
     @ti.func
+    def _agg(self, i):
+        """The first-level aggregate of row i (its cell's), -1 for none (an excluded particle, a cell left out)."""
+        c = self.ppe.grid.particle_cell[i]
+        a = -1
+        if c >= 0:
+            a = self.idx[0][c]
+        return a
+
+    @ti.func
+    def _parent(self, l: ti.template(), c):
+        """The aggregate on level l + 1 of cell c of level l (-1: none)."""
+        return self.idx[l + 1][self._flat(l + 1, c // 2)]
+
+    @ti.func
     def _sweep_from_zero(self, l: ti.template(), I, b):
-        """One damped-Jacobi sweep from zero on cell I of level l for right-hand side b: omega b / D_I (0 for an
-        empty cell)."""
+        """One damped-Jacobi sweep from zero on aggregate I of level l for right-hand side b: omega b / D_I (0 for
+        an empty one)."""
         d = self.S[l][self.center, I]
         v = ti.cast(0.0, self.real)
         if d > 0:
@@ -148,138 +230,228 @@ class CellMultigrid:
             o += (off[a] + 1) * ti.static(3 ** a)
         return o
 
-    # -- setup: the Galerkin stencils of every level ------------------------------------------------------------
+    # -- setup: the aggregates and the Galerkin stencils of every level -----------------------------------------------
     def setup(self):
         self._setup()
 
+    @ti.func
+    def _number(self, l: ti.template()):
+        """``idx[l]`` holds 1 for each occupied cell of level l: number them in cell order (an exclusive prefix sum
+        in chunks of SCAN_CHUNK cells), the first ``caps[l]`` of them aggregates: ``idx[l]`` <- each cell's
+        aggregate or -1, ``cells[l]`` <- each aggregate's cell, ``n_agg[l]`` and ``wanted[l]``.  Top-level loops."""
+        f, cells = ti.static(self.idx[l], self.cells[l])
+        n, nch, cap = ti.static(self.sizes[l], self.nchunks[l], self.caps[l])
+        for k in range(nch):
+            s = 0
+            for c in range(k * SCAN_CHUNK, ti.min((k + 1) * SCAN_CHUNK, n)):
+                t = f[c]
+                f[c] = s
+                s += t
+            self.chunk[k] = s
+        for t0 in range(1):                # the chunk totals, one thread (there are cells / 1024 of them)
+            s = 0
+            for m in range(nch):
+                t = self.chunk[m]
+                self.chunk[m] = s
+                s += t
+            self.chunk[nch] = s
+            self.wanted[l] = s
+            self.n_agg[l] = ti.min(s, cap)
+        for c in range(n):
+            f[c] += self.chunk[c // SCAN_CHUNK]
+        for c in range(n):                 # an occupied cell (the sum steps up after it) takes its slot
+            e = f[c]
+            nxt = self.chunk[nch]
+            if c + 1 < n:
+                nxt = f[c + 1]
+            if nxt > e and e < cap:
+                cells[e] = c
+        for c in range(n):                 # each cell reads only its own entry and the aggregates' cells
+            e = f[c]
+            a = -1
+            if e < self.n_agg[l]:
+                if cells[e] == c:
+                    a = e
+            f[c] = a
+
     @ti.kernel
     def _setup(self):
-        """Each cell gathers its stencil from its own rows (A_1 = P^T A P) and each coarser cell from its 2^D
-        children (A_{l+1} = P^T A_l P), in a local array: no atomics, and every entry written."""
+        """The aggregates of every level, then each gathers its stencil from its own rows (A_1 = P^T A P) or from
+        its 2^D children (A_{l+1} = P^T A_l P), in a local array: no atomics, and every entry written."""
         start, members = ti.static(self.ppe.grid.cell_start, self.ppe.grid.cell_particles)
         cell = ti.static(self.ppe.grid.particle_cell)
-        S0 = ti.static(self.S[0])
-        for I in range(self.sizes[0]):
-            v = ti.Vector.zero(self.real, self.M)
-            ci = self._coord(0, I)
+        idx0 = ti.static(self.idx[0])
+        for I in range(self.sizes[0]):     # a cell is occupied if it holds a row of the cycle
+            occ = 0
             for k in range(start[I], start[I + 1]):
                 i = members[k]
-                on = 0
-                if i < self.ppe.rows:          # (Taichi evaluates both sides of an "and": test the index first)
-                    on = self._on(i)
-                if on:
-                    v[self.center] += self.ppe.diag[i]
-                    for m in range(self.ppe.cnt[i]):
-                        j = self.ppe.col[m, i]
-                        J = cell[j]
-                        if ti.static(self.ppe.s.has_owned):      # a halo column: another rank's block
-                            if not self.ppe.s.owned[j]:
-                                J = -1
-                        if J >= 0:
-                            off = self._coord(0, J) - ci
-                            if ti.max(off.max(), -off.min()) <= 1:    # always, for a column found on this grid
-                                v[self._slot(off)] += ti.cast(self.ppe.val[m, i], self.real)
-            for o in ti.static(range(self.M)):
-                S0[o, I] = v[o]
-        for l in ti.static(range(self.L - 1)):   # A_{l+1} = P^T A_l P over blocks of 2^D cells
-            Sf, Sc = ti.static(self.S[l], self.S[l + 1])
-            for K in range(self.sizes[l + 1]):
-                cK = self._coord(l + 1, K)
-                v = ti.Vector.zero(self.real, self.M)
+                if i < self.ppe.rows:      # (Taichi evaluates both sides of an "and": test the index first)
+                    if self._on(i):
+                        occ = 1
+            idx0[I] = occ
+        self._number(0)
+        for l in ti.static(range(1, self.L)):    # a coarse cell is occupied if one of its children is an aggregate
+            for K in range(self.sizes[l]):
+                cK = self._coord(l, K)
+                occ = 0
                 for ch in range(2 ** self.D):
                     cI = self._child(cK, ch)
-                    if self._inside(l, cI):
-                        I = self._flat(l, cI)
-                        if Sf[self.center, I] != 0:
-                            for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
-                                s = Sf[self._slot(off), I]
-                                if s != 0:                    # then cell I + off exists
-                                    v[self._slot((cI + off) // 2 - cK)] += s
+                    if self._inside(l - 1, cI):
+                        if self.idx[l - 1][self._flat(l - 1, cI)] >= 0:
+                            occ = 1
+                self.idx[l][K] = occ
+            self._number(l)
+        S0, cells0 = ti.static(self.S[0], self.cells[0])
+        for k in range(self.caps[0]):
+            if k < self.n_agg[0]:
+                I = cells0[k]
+                v = ti.Vector.zero(self.real, self.M)
+                ci = self._coord(0, I)
+                for m0 in range(start[I], start[I + 1]):
+                    i = members[m0]
+                    on = 0
+                    if i < self.ppe.rows:
+                        on = self._on(i)
+                    if on:
+                        v[self.center] += self.ppe.diag[i]
+                        for m in range(self.ppe.cnt[i]):
+                            j = self.ppe.col[m, i]
+                            J = cell[j]
+                            if ti.static(self.ppe.s.has_owned):      # a halo column: another rank's block
+                                if not self.ppe.s.owned[j]:
+                                    J = -1
+                            if J >= 0:
+                                if idx0[J] >= 0:                      # a column in a cell left out: P has no row
+                                    off = self._coord(0, J) - ci
+                                    if ti.max(off.max(), -off.min()) <= 1:    # always, for a column on this grid
+                                        v[self._slot(off)] += ti.cast(self.ppe.val[m, i], self.real)
                 for o in ti.static(range(self.M)):
-                    Sc[o, K] = v[o]
+                    S0[o, k] = v[o]
+            self.bc[0][k] = 0.0            # the restriction's sums start from zero (the cycle clears them after)
+        for l in ti.static(range(self.L - 1)):   # A_{l+1} = P^T A_l P over blocks of 2^D cells
+            Sf, Sc, idxf, idxc = ti.static(self.S[l], self.S[l + 1], self.idx[l], self.idx[l + 1])
+            for K in range(self.caps[l + 1]):
+                if K < self.n_agg[l + 1]:
+                    cK = self._coord(l + 1, self.cells[l + 1][K])
+                    v = ti.Vector.zero(self.real, self.M)
+                    for ch in range(2 ** self.D):
+                        cI = self._child(cK, ch)
+                        if self._inside(l, cI):
+                            I = idxf[self._flat(l, cI)]
+                            if I >= 0:
+                                if Sf[self.center, I] != 0:
+                                    for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
+                                        s = Sf[self._slot(off), I]
+                                        if s != 0:            # then cell cI + off is an aggregate of level l
+                                            cP = (cI + off) // 2
+                                            if idxc[self._flat(l + 1, cP)] >= 0:
+                                                v[self._slot(cP - cK)] += s
+                    for o in ti.static(range(self.M)):
+                        Sc[o, K] = v[o]
+        for t0 in range(1):
+            short = 0
+            for l in ti.static(range(self.L)):
+                short = ti.max(short, self.wanted[l] - self.caps[l])
+            self.short[None] = short
 
     # -- the V-cycle -------------------------------------------------------------------------------------------
     @ti.func
     def apply_rows(self):
         """z = M r (``ppe.r`` -> ``self.z``) and ppe.rz_new += r.z, as top-level loops: call it at a kernel's top
         level (one launch), or inside the serial CG's single-thread loop."""
-        cell = ti.static(self.ppe.grid.particle_cell)
         b0 = ti.static(self.bc[0])              # all zero here: the last cycle's level-0 up-loop cleared it
         if ti.static(self.additive):
-            for i in range(self.ppe.rows):      # the residual itself restricted: sum over each cell
-                I = cell[i]
-                if self._on(i) and I >= 0:
-                    b0[I] += self.ppe.r[i]
+            for i in range(self.ppe.rows):      # the residual itself restricted: sum over each aggregate
+                if self._on(i):
+                    I = self._agg(i)
+                    if I >= 0:
+                        b0[I] += self.ppe.r[i]
         else:
             for i in range(self.ppe.rows):      # pre-smoothing from zero
                 yi = ti.cast(0.0, self.real)
                 if self._on(i) and self.ppe.diag[i] > 0:
                     yi = self.omega * self.ppe.r[i] / self.ppe.diag[i]
                 self.y[i] = yi
-            for i in range(self.ppe.rows):      # restriction of its residual: sum over each cell
-                I = cell[i]
-                if self._on(i) and I >= 0:
-                    b0[I] += self.ppe.r[i] - self.ppe._apply(i, self.y)
+            for i in range(self.ppe.rows):      # restriction of its residual: sum over each aggregate
+                if self._on(i):
+                    I = self._agg(i)
+                    if I >= 0:
+                        b0[I] += self.ppe.r[i] - self.ppe._apply(i, self.y)
         if ti.static(self.L > 1):
-            for I in range(self.sizes[0]):          # the cells pre-smoothed (coarser levels: in the loop above them)
-                self.yc[0][I] = self._sweep_from_zero(0, I, b0[I])
+            for I in range(self.caps[0]):       # pre-smoothed (coarser levels: in the loop above them)
+                if I < self.n_agg[0]:
+                    self.yc[0][I] = self._sweep_from_zero(0, I, b0[I])
         for l in ti.static(range(self.L - 1)):   # down: level l's residual restricted to l + 1, and pre-smoothed
-            Sl, bl, yl, bn = ti.static(self.S[l], self.bc[l], self.yc[l], self.bc[l + 1])
+            Sl, bl, yl, bn, idxl = ti.static(self.S[l], self.bc[l], self.yc[l], self.bc[l + 1], self.idx[l])
             yn = ti.static(self.ynext[l])
-            for K in range(self.sizes[l + 1]):
-                cK = self._coord(l + 1, K)
-                acc = ti.cast(0.0, self.real)
-                for ch in range(2 ** self.D):
-                    cI = self._child(cK, ch)
-                    if self._inside(l, cI):
-                        I = self._flat(l, cI)
-                        if Sl[self.center, I] > 0:
-                            t = bl[I]
-                            for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
-                                s = Sl[self._slot(off), I]
-                                if s != 0:
-                                    t -= s * yl[self._flat(l, cI + off)]
-                            acc += t
-                bn[K] = acc
-                yn[K] = self._sweep_from_zero(l + 1, K, acc)   # on the coarsest level, its solve
+            for K in range(self.caps[l + 1]):
+                if K < self.n_agg[l + 1]:
+                    cK = self._coord(l + 1, self.cells[l + 1][K])
+                    acc = ti.cast(0.0, self.real)
+                    for ch in range(2 ** self.D):
+                        cI = self._child(cK, ch)
+                        if self._inside(l, cI):
+                            I = idxl[self._flat(l, cI)]
+                            if I >= 0:
+                                if Sl[self.center, I] > 0:
+                                    t = bl[I]
+                                    for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
+                                        s = Sl[self._slot(off), I]
+                                        if s != 0:
+                                            t -= s * yl[idxl[self._flat(l, cI + off)]]
+                                    acc += t
+                    bn[K] = acc
+                    yn[K] = self._sweep_from_zero(l + 1, K, acc)   # on the coarsest level, its solve
         if ti.static(self.L == 1):
-            for I in range(self.sizes[0]):     # one level only: a Jacobi sweep from zero is its solve
-                self.ec[0][I] = self._sweep_from_zero(0, I, b0[I])
-                b0[I] = 0.0
+            for I in range(self.caps[0]):       # one level only: a Jacobi sweep from zero is its solve
+                if I < self.n_agg[0]:
+                    self.ec[0][I] = self._sweep_from_zero(0, I, b0[I])
+                    b0[I] = 0.0
         for l in ti.static(range(self.L - 2, -1, -1)):   # up: correction, then the post-smoothing sweep
             Sl, bl, yl, el, en = ti.static(self.S[l], self.bc[l], self.yc[l], self.ec[l], self.ec[l + 1])
-            for I in range(self.sizes[l]):
-                d = Sl[self.center, I]
-                out = ti.cast(0.0, self.real)
-                if d > 0:
-                    cI = self._coord(l, I)
-                    t = bl[I]
-                    for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
-                        s = Sl[self._slot(off), I]
-                        if s != 0:
-                            cJ = cI + off     # y_J corrected by alpha e of J's parent
-                            t -= s * (yl[self._flat(l, cJ)] + self.alpha * en[self._flat(l + 1, cJ // 2)])
-                    out = yl[I] + self.alpha * en[self._flat(l + 1, cI // 2)] + self.omega * t / d
-                el[I] = out
-                if ti.static(l == 0):
-                    bl[I] = 0.0                  # cleared for the next cycle's restriction (only I reads it)
+            idxl = ti.static(self.idx[l])
+            for I in range(self.caps[l]):
+                if I < self.n_agg[l]:
+                    d = Sl[self.center, I]
+                    out = ti.cast(0.0, self.real)
+                    if d > 0:
+                        cI = self._coord(l, self.cells[l][I])
+                        t = bl[I]
+                        for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
+                            s = Sl[self._slot(off), I]
+                            if s != 0:
+                                cJ = cI + off     # y_J corrected by alpha e of J's parent
+                                eJ = ti.cast(0.0, self.real)
+                                P = self._parent(l, cJ)
+                                if P >= 0:
+                                    eJ = en[P]
+                                t -= s * (yl[idxl[self._flat(l, cJ)]] + self.alpha * eJ)
+                        eI = ti.cast(0.0, self.real)
+                        P = self._parent(l, cI)
+                        if P >= 0:
+                            eI = en[P]
+                        out = yl[I] + self.alpha * eI + self.omega * t / d
+                    el[I] = out
+                    if ti.static(l == 0):
+                        bl[I] = 0.0              # cleared for the next cycle's restriction (only I reads it)
         e0 = ti.static(self.ec[0])
         if ti.static(self.additive):
-            for i in range(self.ppe.rows):      # Jacobi plus the cells' correction, and r.z
+            for i in range(self.ppe.rows):      # Jacobi plus the aggregates' correction, and r.z
                 zi = ti.cast(0.0, self.real)
-                I = cell[i]
                 if self._on(i) and self.ppe.diag[i] > 0:
                     ri = self.ppe.r[i]
                     zi = ri / self.ppe.diag[i]
+                    I = self._agg(i)
                     if I >= 0:
                         zi += e0[I]
                     self.ppe._add(self.ppe.rz_new, 0, i, ti.cast(ri, ti.f64) * zi)
                 self.z[i] = zi
         else:
-            for i in range(self.ppe.rows):      # prolongation of the cells' correction
-                I = cell[i]
-                if self._on(i) and I >= 0:
-                    self.y[i] += self.alpha * e0[I]
+            for i in range(self.ppe.rows):      # prolongation of the aggregates' correction
+                if self._on(i):
+                    I = self._agg(i)
+                    if I >= 0:
+                        self.y[i] += self.alpha * e0[I]
             for i in range(self.ppe.rows):      # post-smoothing, and r.z
                 zi = ti.cast(0.0, self.real)
                 if self._on(i) and self.ppe.diag[i] > 0:
