@@ -40,10 +40,10 @@ unsmoothed aggregation (Blaheta 1986, Vanek 1995, Braess 1995): a piecewise cons
 about twice its energy, so the Galerkin coarse problem under-corrects it by about half.  The measured iterations
 for other omega and alpha are in docs/method.md ("PPE preconditioners"), the times in docs/study.md.
 
-A coarse level stores its stencil, right-hand side, pre-smoothed value and answer; the corrected value (pre-smoothed
-plus alpha times the parent's answer) is recomputed where the post-smoothing reads it.  The whole cycle is one ti.func
-of top-level loops: one kernel launch per application on the parallel path, and the body of the one-kernel serial
-CG as is (cg_serial.py).
+A coarse level stores its stencil, right-hand side, pre-smoothed value and answer; the up-loop turns the pre-smoothed
+value into the corrected one (plus alpha times the parent's answer) in place, one pass before the post-smoothing
+reads it.  The whole cycle is one ti.func of top-level loops: one kernel launch per application on the parallel
+path, and the body of the one-kernel serial CG as is (cg_serial.py).
 """
 import math
 
@@ -410,6 +410,11 @@ class CellMultigrid:
         for l in ti.static(range(self.L - 2, -1, -1)):   # up: correction, then the post-smoothing sweep
             Sl, bl, yl, el, en = ti.static(self.S[l], self.bc[l], self.yc[l], self.ec[l], self.ec[l + 1])
             idxl = ti.static(self.idx[l])
+            for I in range(self.caps[l]):     # y_I corrected by alpha e of its parent, in place (read next)
+                if I < self.n_agg[l]:
+                    P = self._parent(l, self._coord(l, self.cells[l][I]))
+                    if P >= 0:
+                        yl[I] += self.alpha * en[P]
             for I in range(self.caps[l]):
                 if I < self.n_agg[l]:
                     d = Sl[self.center, I]
@@ -420,17 +425,8 @@ class CellMultigrid:
                         for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.D))):
                             s = Sl[self._slot(off), I]
                             if s != 0:
-                                cJ = cI + off     # y_J corrected by alpha e of J's parent
-                                eJ = ti.cast(0.0, self.real)
-                                P = self._parent(l, cJ)
-                                if P >= 0:
-                                    eJ = en[P]
-                                t -= s * (yl[idxl[self._flat(l, cJ)]] + self.alpha * eJ)
-                        eI = ti.cast(0.0, self.real)
-                        P = self._parent(l, cI)
-                        if P >= 0:
-                            eI = en[P]
-                        out = yl[I] + self.alpha * eI + self.omega * t / d
+                                t -= s * yl[idxl[self._flat(l, cI + off)]]
+                        out = yl[I] + self.omega * t / d
                     el[I] = out
                     if ti.static(l == 0):
                         bl[I] = 0.0              # cleared for the next cycle's restriction (only I reads it)
