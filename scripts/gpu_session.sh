@@ -78,6 +78,14 @@ mesh_timing() {
 }
 
 case $part in
+s11)  # (~3.5 min) the mid-step halo exchange and the in-place V-cycle correction: the CUDA test (rank path included);
+      # this code against 0bc5d1d (in .old/, as for s10) at the paper's size, twice each, interleaved
+  w=/tmp/w; mkdir -p $w
+  cuda_test 100
+  bench_new_old $w 10 2 70
+  bench_new_old $w 10 2 70
+  tar czf "$out/s11.tgz" -C $w .
+  ;;
 s10)  # (~5 min) the multigrid on occupied cells only: the CUDA test; this code against 0bc5d1d (in .old/, carried:
       # git archive 0bc5d1d taichi_mps cases | tar -x -C .old) at the paper's size and at 9.8 M particles
   w=/tmp/w; mkdir -p $w

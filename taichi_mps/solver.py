@@ -262,7 +262,7 @@ class MPSSolver:
 
     # the builds of a step, by the phase id they report a non-finite position with
     PHASE_NAMES = ("the update (step 8) of the previous step", "explicit forces / temporary velocity (steps 2-3)",
-                   "the collision pass (step 3)")
+                   "the collision pass (step 3)", "the mid-step halo exchange (after step 5, across ranks)")
 
     def predict(self, dt: float):
         """Step 3: u*, x*, the grid at x*, then the collision pass, which moves particles again: the grid is rebuilt
@@ -493,6 +493,9 @@ class MPSSolver:
         self.pnd()                                                                        # 4
         tm.lap("pnd")
         self.detect_surface(c.beta_low, c.beta_surface, c.alpha_surface * self.f0)        # 5
+        if self.dist is not None:          # across ranks: the halo's values from their owners, and the grid again
+            self.dist.exchange_halo()
+            self.grid.build(self.state.x, self.state.active, phase=3)
         tm.lap("surface_detection")
         stats = self.ppe.solve(dt)                                                        # 6
         tm.lap("ppe_solve")

@@ -70,7 +70,9 @@ def test_accelerating_tank_tilts_the_water(ti32):
     """A tank accelerating at a = g/10 along +x (ramped on over 2 s, 2.5 sloshing periods) holds its water at the
     tilted free surface z = h - (a/g)(x - L/2) with p = rho [g (h - z) + a (L/2 - x)] (time means over 2.5-3.5 s,
     2-D, l0 = 0.01 m).  Measured with the default models: wall pressures +3.4 / -2.1 %, floor 0.0 %, levels
-    -1.0 / -1.1 %.  Guards against a tank that moves the wrong way, or whose acceleration the water does not feel
+    -1.0 / -1.1 %; on 2026-12-21 the left wall gave +3.5 to +4.3 % in runs that differ only in the order of their
+    sums (2 threads): this check sits at the README's 4 % goal and fails in some of them.  Guards against a tank
+    that moves the wrong way, or whose acceleration the water does not feel
     (no wall velocity in the PPE source): the tilt would reverse or vanish; and against shifting that is not
     Galilean (scaled by the tank's own speed, it put the wall pressures off by +20 / -29 %)."""
     L, h, H, a0, rho, g = 0.4, 0.15, 0.3, 0.981, 1000.0, 9.81

@@ -16,11 +16,15 @@ taichi_mps/fieldtree.py).  Likewise the rank's neighbour grid, and
 the multigrid's levels on its cells, cover only the zone's cell columns of the scene's grid (its box, with
 BOX_MARGIN to spare): when the cuts move the zone out of the box the rank rebuilds over the new box (``rebuilds``).
 
-Redundant halo.  Every kernel of a step runs on the whole zone, halo included.  A halo particle's values are right
-as long as every particle within the reach of the operators that made them is in the zone; the reach grows with each
-neighbour operator of the step (shifting, viscosity, collision, PND and surface, the PPE row, the ghost interpolation),
-so W is their sum plus a margin for the step's motion (``halo_width``), and the owned particles -- the ones the step is
-for -- see exactly what they would see on one process.  Only two things cannot be made local: the PPE's CG, whose
+Redundant halo, refreshed once inside the step.  Every kernel of a step runs on the whole zone, halo included.  A
+halo particle's values are right as long as every particle within the reach of the operators that made them is in
+the zone; the reach grows with each neighbour operator of the step.  After the surface detection (step 5) each rank
+takes its halo particles' values from their owners (``exchange_halo``: positions, velocities, n*, the surface and
+PPE flags, the Dirichlet pressures) and rebuilds its grid, so the reach starts again from there: W is the larger of
+the two chains, shifting + viscosity + collision + PND before it and the PPE row or ghost interpolation + pressure
+gradient after it, plus a margin for the step's motion (``halo_width``; 6.0 l0 in 3-D, 11.1 l0 in 2-D, against
+10.2 and 17.3 for the one chain of the whole step), and the owned particles -- the ones the step is for -- see
+exactly what they would see on one process.  Only two things cannot be made local: the PPE's CG, whose
 direction vector is refreshed on the halo rows from their owners before every matrix product (``exchange_rows``),
 whose dot products are summed over the ranks and whose multigrid acts on the rank's own rows (a block
 preconditioner, precond/multigrid.py), and the step's global numbers (max speed, the "sum" gradient's
@@ -59,19 +63,21 @@ REBUILD_IMBALANCE = 1.15
 
 
 def halo_width(case) -> float:
-    """W: the sum of the reaches of the step's neighbour operators that a halo particle's values pass through
-    before an owned particle reads them, plus the step's motion (see the module docstring)."""
+    """W: the reaches of the step's neighbour operators that a halo particle's values pass through before an owned
+    particle reads them, summed over each of the step's two stretches (before and after the mid-step halo exchange,
+    ``RankSolver.exchange_halo``), the larger, plus the step's motion (see the module docstring)."""
     l0 = case.l0
     re_p, re_l = case.re_pnd * l0, case.re_lap * l0
-    w = re_l                                       # explicit viscosity (u of the neighbours)
+    before = re_l                                  # explicit viscosity (u of the neighbours)
     if case.shifting != "none":
-        w += re_p                                  # the shift at x^n
+        before += re_p                             # the shift at x^n
     if case.collision_distance > 0:
-        w += case.collision_distance * l0          # the collision pass
-    w += re_p                                      # PND and surface flag at x*
-    w += re_l                                      # the PPE row (its neighbours' flags, n*, u*)
-    w += max(re_p, re_l)                           # ghost and wall-strategy reads of the rows' pressures
-    return w + max(MOTION_MARGIN, case.max_courant) * l0
+        before += case.collision_distance * l0     # the collision pass
+    before += re_p                                 # PND and surface flag at x* (of the particles the PPE rows read)
+    # after: the PPE row (its neighbours' flags, n*, u*, exchanged), or a ghost's (or a wall strategy's) read of the
+    # rows' pressures (the CG keeps the halo rows' pressures their owners') and the pressure gradient's of the ghosts
+    after = max(re_l, max(re_p, re_l) + re_p)
+    return max(before, after) + max(MOTION_MARGIN, case.max_courant) * l0
 
 
 def work_hist(dec, coord: np.ndarray, kind: np.ndarray) -> np.ndarray:
@@ -162,13 +168,63 @@ class HaloRows:
         for k in range(idx.shape[0]):
             dst[idx[k]] = vals[k]
 
-    def exchange(self, field):
-        out = np.zeros(len(self.send_idx), self.np_real)
+    def exchange(self, field, dtype=None):
+        out = np.zeros(len(self.send_idx), dtype or self.np_real)
         if len(out):
             self._gather(field, self.send_idx, out)
         vals = self.comm.alltoallv(out, self.send_counts, self.recv_counts)
         if len(vals):
             self._scatter(field, self.recv_idx, vals)
+
+    def exchange_int(self, field):
+        """The same for an i32 field (the PPE's unknown flags)."""
+        self.exchange(field, np.int32)
+
+
+@ti.data_oriented
+class HaloSlots:
+    """The mid-step halo exchange: every per-particle field's values on the halo slots other ranks asked for,
+    gathered in one kernel per field (vector fields by component) and scattered into the asking rank's slots in
+    another; only those slots cross the device boundary.  The plan's indices are checked on the host."""
+
+    def __init__(self, comm, n_slots: int):
+        self.comm, self.n = comm, int(n_slots)
+        self.set_plan([np.zeros(0, np.int64)] * comm.size, [np.zeros(0, np.int64)] * comm.size)
+
+    def set_plan(self, send, recv):
+        for ix in list(send) + list(recv):
+            if len(ix) and (ix.min() < 0 or ix.max() >= self.n):
+                raise IndexError(f"halo plan names slot {int(ix.min())}..{int(ix.max())} of {self.n}")
+        self.send_counts = np.array([len(ix) for ix in send], np.int64)
+        self.recv_counts = np.array([len(ix) for ix in recv], np.int64)
+        self.send_idx = np.ascontiguousarray(np.concatenate(list(send)).astype(np.int32))
+        self.recv_idx = np.ascontiguousarray(np.concatenate(list(recv)).astype(np.int32))
+
+    @ti.kernel
+    def _gather(self, src: ti.template(), c: ti.template(), idx: ti.types.ndarray(), out: ti.types.ndarray()):
+        for k in range(idx.shape[0]):
+            for a in ti.static(range(c)):
+                if ti.static(c == 1):
+                    out[k, 0] = src[idx[k]]
+                else:
+                    out[k, a] = src[idx[k]][a]
+
+    @ti.kernel
+    def _scatter(self, dst: ti.template(), c: ti.template(), idx: ti.types.ndarray(), vals: ti.types.ndarray()):
+        for k in range(idx.shape[0]):
+            for a in ti.static(range(c)):
+                if ti.static(c == 1):
+                    dst[idx[k]] = vals[k, 0]
+                else:
+                    dst[idx[k]][a] = vals[k, a]
+
+    def exchange(self, field, components: int, dtype):
+        out = np.zeros((len(self.send_idx), components), dtype)
+        if len(out):
+            self._gather(field, components, self.send_idx, out)
+        vals = self.comm.alltoallv(out.reshape(-1), self.send_counts * components, self.recv_counts * components)
+        if len(vals):
+            self._scatter(field, components, self.recv_idx, vals.reshape(-1, components))
 
 
 class RankSolver:
@@ -207,7 +263,8 @@ class RankSolver:
         self.imbalance_sum = 0.0
         self.refreshes = 0
         self.rebalances = 0
-        self.exchange_s = {"refresh": 0.0, "cg_halo_rows": 0.0}   # wall time in the exchanges (device copies included)
+        # wall time in the exchanges (device copies included)
+        self.exchange_s = {"refresh": 0.0, "cg_halo_rows": 0.0, "mid_step_halo": 0.0}
         self.zone_fluid_max = 0           # the most fluid particles (owned + halo) one rank's zone held
         self._scatter_global(self._initial_arrays())
 
@@ -241,6 +298,7 @@ class RankSolver:
         self.n_local = self.local.N
         self.rows_local = self.local.ppe.rows
         self.halo_rows = HaloRows(self.comm, self.rows_local, self.local.real)
+        self.halo_slots = HaloSlots(self.comm, self.n_local)
         self.gid = np.full(self.n_local, -1, np.int64)
         self.owned = np.zeros(self.n_local, bool)
         self._blank = {name: np.zeros_like(f.to_numpy()) for name, f, _ in self._fields()}
@@ -413,28 +471,11 @@ class RankSolver:
         act[slot] = rec["active"].astype(bool)
         xs = np.zeros(self.n_local)
         xs[slot] = rec["x"][:, self.axis]
-        halo = np.nonzero(act & ~self.owned & (np.arange(self.n_local) < self.rows_local))[0]
-        h_owner = self.dec.owner(xs[halo])
-        self.recv_rows = []
-        asks = []
-        for s in range(self.size):
-            ix = halo[h_owner == s]
-            ix = ix[np.argsort(self.gid[ix], kind="stable")]
-            self.recv_rows.append(ix)
-            asks.append(self.gid[ix])
-        wanted = self.comm.alltoall(asks)
-        own_rows = np.nonzero(self.owned & (np.arange(self.n_local) < self.rows_local))[0]
-        og = self.gid[own_rows]
-        srt = np.argsort(og)
-        self.send_rows, bad = [], None
-        for r, want in enumerate(wanted):
-            pos = np.searchsorted(og[srt], want)
-            if len(want) and (np.any(pos >= len(og)) or np.any(og[srt][np.minimum(pos, len(og) - 1)] != want)):
-                bad = f"rank {self.rank}: rank {r} asked for rows it does not own (halo plan)"
-                pos = np.zeros(0, np.int64)
-            self.send_rows.append(own_rows[srt[pos]] if len(pos) else np.zeros(0, np.int64))
-        self._agree(bad)
+        is_row = np.arange(self.n_local) < self.rows_local
+        self.send_rows, self.recv_rows = self._halo_plan(act & is_row, xs)
         self.halo_rows.set_plan(self.send_rows, self.recv_rows)
+        # the mid-step exchange: every halo slot (rows and ghosts) from its owner
+        self.halo_slots.set_plan(*self._halo_plan(act, xs))
         # global counts: the excluded particles, the ranks' loads
         own_work = float(np.sum(WORK[self.local.state.kind_np[self.owned & act]]))
         n_excl = int(np.count_nonzero(self.owned & ~act))
@@ -463,6 +504,44 @@ class RankSolver:
         self.imbalance_sum += imb
         self.refreshes += 1
         self.local.grid.n_excluded[None] = 0
+
+    def _halo_plan(self, held, xs):
+        """(send, recv) per rank for the slots ``held`` (a mask of active local slots): each halo slot among them
+        asks the rank owning it (by its axis coordinate ``xs``), in global-id order; each rank answers with the slots
+        of the particles it owns that were asked for."""
+        halo = np.nonzero(held & ~self.owned)[0]
+        h_owner = self.dec.owner(xs[halo])
+        recv, asks = [], []
+        for s in range(self.size):
+            ix = halo[h_owner == s]
+            ix = ix[np.argsort(self.gid[ix], kind="stable")]
+            recv.append(ix)
+            asks.append(self.gid[ix])
+        wanted = self.comm.alltoall(asks)
+        own = np.nonzero(held & self.owned)[0]
+        og = self.gid[own]
+        srt = np.argsort(og)
+        send, bad = [], None
+        for r, want in enumerate(wanted):
+            pos = np.searchsorted(og[srt], want)
+            if len(want) and (np.any(pos >= len(og)) or np.any(og[srt][np.minimum(pos, len(og) - 1)] != want)):
+                bad = f"rank {self.rank}: rank {r} asked for particles it does not own (halo plan)"
+                pos = np.zeros(0, np.int64)
+            send.append(own[srt[pos]] if len(pos) else np.zeros(0, np.int64))
+        self._agree(bad)
+        return send, recv
+
+    def exchange_halo(self):
+        """The halo slots' per-particle values and PPE flags from their owners (after step 5, see the module's doc);
+        the local solver rebuilds its grid after it."""
+        t0 = time.perf_counter()
+        real = np.float64 if self.local.real == ti.f64 else np.float32
+        for name, f, c in self._fields():
+            if name == "kind":                 # a slot's kind never changes
+                continue
+            self.halo_slots.exchange(f, c, np.int32 if name in ("surface", "active") else real)
+        self.halo_rows.exchange_int(self.local.ppe.unknown)
+        self.exchange_s["mid_step_halo"] += time.perf_counter() - t0
 
     def _cuts_within_boxes(self, hist) -> np.ndarray:
         """The balanced cuts for the work per column ``hist``, each held where every zone stays inside its rank's
