@@ -78,6 +78,14 @@ mesh_timing() {
 }
 
 case $part in
+s12)  # (~3.5 min) the step's maxima through per-warp partial maxima: the CUDA test; this code against 9933144 (in
+      # .old/: git archive 9933144 taichi_mps cases | tar -x -C .old) at the paper's size, twice each, interleaved
+  w=/tmp/w; mkdir -p $w
+  cuda_test 100
+  bench_new_old $w 10 2 70
+  bench_new_old $w 10 2 70
+  tar czf "$out/s12.tgz" -C $w .
+  ;;
 s11)  # (~3.5 min) the mid-step halo exchange and the in-place V-cycle correction: the CUDA test (rank path included);
       # this code against 0bc5d1d (in .old/, as for s10) at the paper's size, twice each, interleaved
   w=/tmp/w; mkdir -p $w

@@ -1,7 +1,8 @@
 """Reductions over every particle or PPE row that stay fast on a GPU.
 
 f64 sums: per-warp partial sums, then a chunked fold (``PartialSums``).  Maxima of non-negative values: an integer
-atomic max over their f32 bit patterns (``max_nonneg`` / ``decode_max``).
+atomic max over their f32 bit patterns (``max_nonneg`` / ``decode_max``), on a GPU through per-warp partial maxima
+and the same fold (``PartialMax``).
 
 Taichi combines an f32 sum into one 0-D field within each warp, but an f64 one not: every row's add then goes to the
 same address, 1.49 ms for one sum over 847 k rows on an H100 against 0.011 ms for the same pass with no sum
@@ -10,7 +11,10 @@ second top-level loop of the same kernel folds the partials, FOLD_CHUNK per thre
 them for the next kernel.  The CPU keeps the direct sums, which a CPU thread accumulates privately.  An f64
 ``atomic_max`` into one field has the same problem; for values >= 0 the f32 bit patterns, read as i32, order as the
 values do, and an integer atomic max is native on every arch (2-core CPU, 712,800 values: 0.81 ms against 2.24 ms
-for the f64 max).
+for the f64 max).  But an integer atomic max into one address still serialises on a GPU: the step's three maxima over
+712,800 fluid particles (max speed, relative speed, acceleration) took about 7 ms of a 35.6 ms step on an H100
+(the bench's "update" phase, 2026-12-21), so there row i's value goes to the max of its warp's partial and the fold
+takes one atomic per FOLD_CHUNK partials, as for the sums.
 """
 import taichi as ti
 
@@ -67,3 +71,34 @@ def decode_max_host(*bits) -> list:
     import numpy as np
     vals = np.array(bits, dtype=np.int32).view(np.float32)
     return [float(v) if b >= 0 else 0.0 for b, v in zip(bits, vals)]
+
+
+@ti.data_oriented
+class PartialMax:
+    """``slots`` independent maxima of values >= 0 (kept as their f32 bits, as ``max_nonneg``) over ``n`` rows: row i
+    into its warp's partial (32 rows share an address, not all of them), then ``fold`` into a 0-D i32 target."""
+
+    def __init__(self, n: int, slots: int = 1):
+        self.shift = PARTIAL_SHIFT
+        self.n = (max(n, 1) >> self.shift) + 1
+        self.fields = [ti.field(ti.i32, shape=self.n) for _ in range(slots)]
+        for f in self.fields:
+            f.fill(-1)                    # "none yet", as a target of max_nonneg starts
+
+    @ti.func
+    def add(self, slot: ti.template(), i, v):
+        """Max ``slot`` = max(it, v) for row i (v >= 0, inside the rows' loop)."""
+        p = ti.static(self.fields[slot])
+        ti.atomic_max(p[i >> ti.static(self.shift)], ti.bit_cast(ti.cast(v, ti.f32), ti.i32))
+
+    @ti.func
+    def fold(self, slot: ti.template(), target: ti.template()):
+        """target[None] = max(target, max ``slot``), and its partials back to "none yet".  Call at a kernel's top
+        level, after the rows' loop (a loop of its own, so it runs once that loop has finished)."""
+        p = ti.static(self.fields[slot])
+        for c in range((self.n + FOLD_CHUNK - 1) // FOLD_CHUNK):
+            m = -1
+            for b in range(c * FOLD_CHUNK, ti.min((c + 1) * FOLD_CHUNK, self.n)):
+                m = ti.max(m, p[b])
+                p[b] = -1
+            ti.atomic_max(target[None], m)

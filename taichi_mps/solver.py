@@ -179,6 +179,11 @@ class MPSSolver:
         self._reduce = ti.field(ti.i32, shape=())   # the max speed's f32 bits (_max_speed)
         self._reduce_acc = ti.field(ti.i32, shape=())   # max |a| as f32 bits (the force bound of choose_dt)
         self._reduce_rel = ti.field(ti.i32, shape=())   # max |u - u_tank| as f32 bits (the shifting's scale)
+        # on a GPU the three maxima go through per-warp partial maxima (reduce.PartialMax): one address for every
+        # particle serialises there
+        from .reduce import PartialMax
+        self._pmax = PartialMax(self.N, slots=3) if arch_is_gpu else None
+        self._partial_max = self._pmax is not None       # for ti.static
         self._status = ti.field(ti.i32, shape=len(self.STATUS))
         self._sort_buf = ti.field(self.real, shape=max(self.n_fluid, 1))   # sort_fluid's gather buffer
         self.x0 = None
@@ -417,13 +422,17 @@ class MPSSolver:
 
     # -- reductions ----------------------------------------------------------------------------------------------------
     @ti.func
-    def _keep_max(self, target: ti.template(), v):
+    def _keep_max(self, target: ti.template(), slot: ti.template(), i, v):
         """target (f32 bits, reduce.max_nonneg) = max(target, v) for v >= 0; a non-finite (or f32-overflowing) v
-        counts as 3e38.  An integer max over the f32 bits: an f64 max into one address serialises on a GPU."""
+        counts as 3e38.  An integer max over the f32 bits: an f64 max into one address serialises on a GPU.  On the
+        GPU path particle i's value goes to partial max ``slot`` instead (folded into target by the kernel)."""
         v32 = ti.cast(3.0e38, ti.f32)
         if v < 3.0e38:          # false for NaN and inf
             v32 = ti.cast(v, ti.f32)
-        max_nonneg(target, v32)
+        if ti.static(self._partial_max):
+            self._pmax.add(slot, i, v32)
+        else:
+            max_nonneg(target, v32)
 
     @ti.kernel
     def _max_speed_kernel(self):
@@ -442,9 +451,13 @@ class MPSSolver:
                 du = self.state.v[i]
                 if ti.static(self.motion_on):     # relative to the tank where the fluid is
                     du -= self.frame.velocity_at(self.state.x[i])
-                self._keep_max(self._reduce_rel, du.norm())
-                self._keep_max(self._reduce, s)
-                self._keep_max(self._reduce_acc, (self.state.acc[i] + self.g_vec).norm())
+                self._keep_max(self._reduce_rel, 0, i, du.norm())
+                self._keep_max(self._reduce, 1, i, s)
+                self._keep_max(self._reduce_acc, 2, i, (self.state.acc[i] + self.g_vec).norm())
+        if ti.static(self._partial_max):
+            self._pmax.fold(0, self._reduce_rel)
+            self._pmax.fold(1, self._reduce)
+            self._pmax.fold(2, self._reduce_acc)
 
     def max_speed(self) -> float:
         """max |u| over the active fluid now (0 if none; nan for a non-finite velocity): one read of the device."""

@@ -5,6 +5,7 @@ import pytest
 
 from taichi_mps.config import resolve
 from taichi_mps.geometry import FLUID
+from taichi_mps.reduce import decode_max_host
 from taichi_mps.simulation import run_case
 from taichi_mps.solver import MPSSolver
 
@@ -80,10 +81,14 @@ def test_checkpoint_from_another_particle_order_is_refused(ti32, tmp_path):
         ckpt.restore(s, arrays, meta)
 
 
-def test_max_speed_is_exact_and_flags_non_finite(ti_debug):
+@pytest.mark.parametrize("gpu_path", [False, True])
+def test_max_speed_is_exact_and_flags_non_finite(ti_debug, gpu_path):
     """The max speed (taken over the f32 bit patterns of the speeds) is the exact max over active fluid particles,
-    ignores walls and excluded particles, and turns a NaN or infinite velocity into NaN (the blow-up check)."""
-    s = MPSSolver(resolve(RAW, 2))
+    ignores walls and excluded particles, and turns a NaN or infinite velocity into NaN (the blow-up check).
+    gpu_path: through per-warp partial maxima (reduce.PartialMax), run here on the CPU; a max that does not fall
+    when the speeds do would be partials left over from the last kernel (not reset by the fold)."""
+    s = MPSSolver(resolve(RAW, 2), gpu_path=gpu_path)
+    assert (s._pmax is not None) == gpu_path
     nf = s.n_fluid
     rng = np.random.default_rng(5)
     v = np.zeros((s.N, 2), np.float32)
@@ -95,6 +100,14 @@ def test_max_speed_is_exact_and_flags_non_finite(ti_debug):
     s.state.active.from_numpy(act)
     expected = np.linalg.norm(v[:nf][act[:nf] == 1], axis=1).max()
     assert s.max_speed() == pytest.approx(float(expected), rel=1e-6)
+    acc = np.zeros((s.N, 2), np.float32)
+    acc[:nf] = rng.normal(0, 5.0, (nf, 2))
+    s.state.acc.from_numpy(acc)
+    s.max_speed()
+    a_max = np.linalg.norm(acc[:nf][act[:nf] == 1] + np.array([0.0, -9.81], np.float32), axis=1).max()
+    assert decode_max_host(int(s._reduce_acc[None]))[0] == pytest.approx(float(a_max), rel=1e-6)
+    s.state.v.from_numpy(0.5 * v)                             # slower everywhere: the max falls with it
+    assert s.max_speed() == pytest.approx(0.5 * float(expected), rel=1e-6)
     for bad in (np.nan, np.inf):
         w = v.copy()
         w[3] = [bad, 0]
