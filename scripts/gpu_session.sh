@@ -78,6 +78,13 @@ mesh_timing() {
 }
 
 case $part in
+s13)  # (~4.5 min) wall time per simulated second, side by side on one card: the paper's 3-D dam break with the wall
+      # sensors to t = 1.4 s, then SPH_Taichi's WCSPH on the same tank; files in one tarball
+  paper3d_sensors ${S6_RUN_S:-200}
+  peer_wcsph 100 50
+  tar czf "$out/s13.tgz" -C "$out" dambreak3d-sensors-0.01-default
+  rm -rf "$out/dambreak3d-sensors-0.01-default"
+  ;;
 s12)  # (~3.5 min) the step's maxima through per-warp partial maxima: the CUDA test; this code against 9933144 (in
       # .old/: git archive 9933144 taichi_mps cases | tar -x -C .old) at the paper's size, twice each, interleaved
   w=/tmp/w; mkdir -p $w
