@@ -12,9 +12,15 @@ of summation order, already differs by 1.0 % in kinetic energy and 0.2 % in volu
 So the tests hold (a) every probe within BOUND = 1e-7 of its largest magnitude, and the CG iterations within 2 per
 step, over still water and over a violent flow's first 0.1 s, and (b) over a violent flow to the impact (long tier)
 the energies and volume within 3x the renumbering's spread, the arrival at the wall within two probe samples.
-Measured bug sizes (dam break, 2 ranks, first 0.1 s): a halo of 6 l0 instead of 17.3 moves the kinetic energy by
-1.5e-7 at t = 0.016 s (caught by (a)); a CG vector not refreshed on the halo rows leaves the PPE unconverged
-(the run fails).  A dot product counted on two ranks, or a probe summed over the halo copies, doubles a share of it.
+Where (a) holds, (c) every particle's end state as well: positions within BOUND l0, velocities and pressures within
+BOUND of their largest magnitudes (the 2-D dam break's first 0.1 s on 2 ranks: 2.3e-12 l0, 6.7e-13, 1.5e-13).
+Measured bug sizes (dam break, 2 ranks, first 0.1 s): a halo of 6 l0 instead of 17.3 (before the mid-step exchange)
+moved the kinetic energy by 1.5e-7 at t = 0.016 s (caught by (a)); with the mid-step exchange, a halo of 4.1 l0
+(the chain after the exchange cut short) moves the probes by 2.4e-5 and the particles by 6e-3 l0 (caught by (a) and
+(c)), while one of 7.2 or 8.0 l0 instead of 11.1 (the chain before it cut short: the shift -> viscosity -> PND
+path, whose sensitivities multiply) stays at round-off in both; a CG vector not refreshed on the halo rows leaves
+the PPE unconverged (the run fails).  A dot product counted on two ranks, or a probe summed over the halo copies,
+doubles a share of it.
 """
 import json
 import os
@@ -85,6 +91,9 @@ def check_agreement(res, nf_total):
     for k, v in res["probes"].items():
         assert "error" not in v, (k, v)
         assert v["rel"] <= BOUND, (k, v)
+    st = res["state"]                    # every particle, not only the probes' sums over many of them
+    assert st["excluded_differ"] == 0 and st["x_max_diff_l0"] <= BOUND, st
+    assert st["v_max_diff_rel"] <= BOUND and st["p_max_diff_rel"] <= BOUND, st
     par = res["parallel"]
     # a real decomposition: every rank owns fluid, and the halo does not hand every rank the whole fluid
     assert par["ranks"] == res["ranks"] and len(par["cuts"]) == res["ranks"] - 1
@@ -201,11 +210,14 @@ def test_four_ranks_still_water(tmp_path):
 
 @needs_mpi
 @pytest.mark.slow
-@pytest.mark.parametrize("case,n", [("martin_moyce", 2), ("dambreak", 2), ("dambreak", 4)])
-def test_ranks_violent_flow_first_steps(tmp_path, case, n):
-    """The column collapse and the 2-D dam break over their first 0.1 s: the water runs across the cuts and
-    particles migrate, and no threshold has flipped yet, so N ranks give the one process's probes within BOUND."""
-    res = agree(tmp_path, n, case, "--dim", "2", "--t-end", "0.1", "--balance-every", "10")
+@pytest.mark.parametrize("case,n,t_end", [("martin_moyce", 2, "0.05"), ("dambreak", 2, "0.1"), ("dambreak", 4, "0.1")])
+def test_ranks_violent_flow_first_steps(tmp_path, case, n, t_end):
+    """The column collapse's first 0.05 s and the 2-D dam break's first 0.1 s: the water runs across the cuts and
+    particles migrate, and no threshold has flipped yet, so N ranks give the one process's probes and particles within
+    BOUND.  (The column collapse at l0 = 5 mm crosses thresholds earlier: by 0.1 s the one process itself, unsorted
+    against renumbered every step, differs by 3.6e-3 in kinetic energy and 21 CG iterations, and 2 ranks by 4e-7 and
+    18; at 0.05 s 2 ranks agree within 9e-12 in the probes and 1.1e-8 l0 in the particles, 2026-12-21.)"""
+    res = agree(tmp_path, n, case, "--dim", "2", "--t-end", t_end, "--balance-every", "10")
     check_agreement(res, res["parallel"]["fluid_total"])
 
 

@@ -8,6 +8,9 @@ largest difference per step, and the step counts.
 
 The two runs differ only in the order of their sums (a rank sums its own rows; the halo copies' values are recomputed
 from the same numbers in another order), so in f64 they agree to round-off times the flow's amplification of it.
+The one process keeps the scene's particle order (``numerics.sort_every = 0``; the ranks never renumber), so the
+end states are compared particle by particle too (``state``: positions in l0, velocities and pressures relative to
+their largest magnitudes): a probe averages over many particles, a halo a reach too thin shows in a few of them.
 """
 import argparse
 import json
@@ -60,7 +63,7 @@ def main(argv=None) -> int:
     from .comm import SerialComm, world
     comm = world()
     sets = list(args.set) + ['numerics.precision="f64"', f'numerics.preconditioner="{args.preconditioner}"',
-                             f"numerics.t_end={args.t_end!r}"]
+                             f"numerics.t_end={args.t_end!r}", "numerics.sort_every=0"]
     if args.l0:
         sets.append(f"numerics.l0={args.l0!r}")
     if args.snapshots:
@@ -79,10 +82,15 @@ def main(argv=None) -> int:
     many = sim.run()
     extra = sim.solver.summary_extra() if comm.size > 1 else {}
     its_many = np.asarray(sim.steplog.cg_its)
+    names = ("x", "v", "p", "active")
+    end_many = sim.solver.gather_arrays(names) if comm.size > 1 else None
     if comm.rank != 0:
         return 0
     one_sim = Simulation(case, None, log=lambda *a: None, comm=SerialComm())
     one = one_sim.run()
+    if end_many is None:                 # one rank: its solver is a plain one
+        end_many = {n: sim.solver.state.field(n).to_numpy() for n in names}
+    end_one = {n: one_sim.solver.state.field(n).to_numpy() for n in names}
     its_one = np.asarray(one_sim.steplog.cg_its)
     out = {"ranks": comm.size, "case": case.name, "dim": case.dim, "l0": case.l0, "t_end": case.t_end,
            "status": [many.status, one.status], "steps": [int(len(its_many)), int(len(its_one))],
@@ -92,6 +100,13 @@ def main(argv=None) -> int:
     out["cg_iterations_mean"] = [float(np.mean(its_many)) if len(its_many) else 0.0,
                                  float(np.mean(its_one)) if len(its_one) else 0.0]
     out["probes"] = compare(one.probes, many.probes, f"{comm.size} ranks")
+    both = (end_one["active"] == 1) & (end_many["active"] == 1)
+    out["state"] = {"excluded_differ": int(np.count_nonzero(end_one["active"] != end_many["active"])),
+                    "x_max_diff_l0": float(np.max(np.abs(end_one["x"][both] - end_many["x"][both])) / case.l0)}
+    for n in ("v", "p"):
+        a, b = end_one[n][both], end_many[n][both]
+        scale = float(np.max(np.abs(a))) or 1.0
+        out["state"][f"{n}_max_diff_rel"] = float(np.max(np.abs(a - b))) / scale
     if "front" in one.probes and case.probes:        # the sample at which the front reaches the far wall
         L = case.tank[0] - case.l0
         out["arrival_samples"] = [int(np.argmax(np.asarray(r.probes["front"]) >= L)) for r in (many, one)]
