@@ -14,7 +14,7 @@ import math
 import numpy as np
 import taichi as ti
 
-SCAN_CHUNK = 1024
+from .scan import CHUNK as SCAN_CHUNK, add_offsets, scan_chunks, scan_totals
 
 
 @ti.data_oriented
@@ -98,25 +98,13 @@ class NeighbourGrid:
 
     @ti.kernel
     def _scan_chunks(self):
-        # exclusive scan inside each chunk (one thread per chunk), chunk totals to chunk_sum
-        for k in range(self.nchunk):
-            s = 0
-            for c in range(k * SCAN_CHUNK, ti.min((k + 1) * SCAN_CHUNK, self.ncell)):
-                self.cell_start[c] = s
-                s += self.cell_count[c]
-            self.chunk_sum[k] = s
+        # exclusive scan of the counts inside each chunk (one thread per chunk), chunk totals to chunk_sum
+        scan_chunks(self.cell_count, self.cell_start, self.ncell, self.chunk_sum)
 
     @ti.kernel
     def _scan_totals(self, nchunk: ti.i32):
         # exclusive scan of the nchunk chunk totals (serial: there are n / 1024 of them); the grand total last
-        ti.loop_config(serialize=True)
-        for k in range(1):
-            s = 0
-            for m in range(nchunk):
-                t = self.chunk_sum[m]
-                self.chunk_sum[m] = s
-                s += t
-            self.chunk_sum[nchunk] = s
+        scan_totals(self.chunk_sum, nchunk)
 
     @ti.kernel
     def _scatter(self):
@@ -184,18 +172,11 @@ class NeighbourGrid:
     @ti.kernel
     def _scan_local(self, f: ti.template(), n: ti.i32):
         # in-place exclusive scan of f[0:n] inside each chunk of SCAN_CHUNK (one thread per chunk), totals to chunk_sum
-        for k in range((n + SCAN_CHUNK - 1) // SCAN_CHUNK):
-            s = 0
-            for c in range(k * SCAN_CHUNK, ti.min((k + 1) * SCAN_CHUNK, n)):
-                t = f[c]
-                f[c] = s
-                s += t
-            self.chunk_sum[k] = s
+        scan_chunks(f, f, n, self.chunk_sum)
 
     @ti.kernel
     def _scan_add(self, f: ti.template(), n: ti.i32):
-        for c in range(n):
-            f[c] += self.chunk_sum[c // SCAN_CHUNK]
+        add_offsets(f, n, self.chunk_sum)
 
     def _exclusive_scan(self, f, n: int) -> int:
         """f[0:n] <- its exclusive prefix sum, on the device; returns the total."""

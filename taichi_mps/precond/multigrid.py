@@ -51,8 +51,7 @@ import numpy as np
 import taichi as ti
 
 from .. import fieldtree
-
-SCAN_CHUNK = 1024     # cells per thread of the aggregates' prefix sum
+from ..scan import CHUNK as SCAN_CHUNK, add_offsets, scan_chunks, scan_totals
 OCCUPANCY = 0.25      # first-level aggregate slots per PPE row (see the module's doc)
 CAP_SLACK = 64        # slots added to each level's share
 REGROW = 1.25         # a regrowth gives every level this many times the slots it asked for
@@ -241,24 +240,13 @@ class CellMultigrid:
         aggregate or -1, ``cells[l]`` <- each aggregate's cell, ``n_agg[l]`` and ``wanted[l]``.  Top-level loops."""
         f, cells = ti.static(self.idx[l], self.cells[l])
         n, nch, cap = ti.static(self.sizes[l], self.nchunks[l], self.caps[l])
-        for k in range(nch):
-            s = 0
-            for c in range(k * SCAN_CHUNK, ti.min((k + 1) * SCAN_CHUNK, n)):
-                t = f[c]
-                f[c] = s
-                s += t
-            self.chunk[k] = s
-        for t0 in range(1):                # the chunk totals, one thread (there are cells / 1024 of them)
-            s = 0
-            for m in range(nch):
-                t = self.chunk[m]
-                self.chunk[m] = s
-                s += t
-            self.chunk[nch] = s
+        scan_chunks(f, f, n, self.chunk)
+        scan_totals(self.chunk, nch)
+        for t0 in range(1):
+            s = self.chunk[nch]
             self.wanted[l] = s
             self.n_agg[l] = ti.min(s, cap)
-        for c in range(n):
-            f[c] += self.chunk[c // SCAN_CHUNK]
+        add_offsets(f, n, self.chunk)
         for c in range(n):                 # an occupied cell (the sum steps up after it) takes its slot
             e = f[c]
             nxt = self.chunk[nch]
