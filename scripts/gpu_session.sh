@@ -78,6 +78,13 @@ mesh_timing() {
 }
 
 case $part in
+s14)  # (~3 min) the grid's prefix sum as shared ti.funcs: the CUDA test; this code against 9d6db3a (in .old/:
+      # git archive 9d6db3a taichi_mps cases | tar -x -C .old) at the paper's size
+  w=/tmp/w; mkdir -p $w
+  cuda_test 100
+  bench_new_old $w 10 2 70
+  tar czf "$out/s14.tgz" -C $w .
+  ;;
 s13)  # (~4.5 min) wall time per simulated second, side by side on one card: the paper's 3-D dam break with the wall
       # sensors to t = 1.4 s, then SPH_Taichi's WCSPH on the same tank; files in one tarball
   paper3d_sensors ${S6_RUN_S:-200}
