@@ -78,6 +78,18 @@ mesh_timing() {
 }
 
 case $part in
+s15)  # (~4 min) issue #15: the 2-D default's models in the paper's 3-D dam break at l0 = 0.01 m with the wall sensors
+      # (eq. 4 gradient with Xu shifting; eq. 4 alone), to t = 1.4 s; files in one tarball
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  for v in sum-xu sum; do
+    sets="--set numerics.gradient=sum"; [ $v = sum-xu ] && sets="$sets --set numerics.shifting=xu"
+    d=/tmp/runs/dambreak3d-sensors-0.01-$v
+    timeout 130 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+      --set output.probe_interval=0.001 $sets --out $d --quiet 2>&1 | tail -6 | tee "$out/run-sensors-0.01-$v.txt"
+    mkdir -p /tmp/s15/dambreak3d-sensors-0.01-$v; cp $d/summary.json $d/probes.h5 $d/case.toml /tmp/s15/dambreak3d-sensors-0.01-$v/
+  done
+  tar czf "$out/s15.tgz" -C /tmp/s15 .
+  ;;
 s14)  # (~3 min) the grid's prefix sum as shared ti.funcs: the CUDA test; this code against 9d6db3a (in .old/:
       # git archive 9d6db3a taichi_mps cases | tar -x -C .old) at the paper's size
   w=/tmp/w; mkdir -p $w
