@@ -346,6 +346,34 @@ def test_halo_rows_gather_scatter_and_plan_guard(ti32):
         h.set_plan([np.array([1])], [np.array([-1])])
 
 
+def test_halo_slots_move_every_kind_of_field_and_guard_their_plan(ti32):
+    """The mid-step halo exchange on one rank (the stand-in's all-to-all hands each part back): a vector field, a
+    real and an integer one land, component by component, in the slots the plan receives (a component swapped or
+    dropped would show); a plan naming a slot outside the fields is refused on the host (the kernels index with it
+    unchecked)."""
+    import taichi as ti
+    from taichi_mps.parallel.comm import SerialComm
+    from taichi_mps.parallel.rank import HaloSlots
+    x = ti.Vector.field(3, ti.f32, shape=8)
+    x.from_numpy(np.arange(24, dtype=np.float32).reshape(8, 3))
+    p = ti.field(ti.f32, shape=8)
+    p.from_numpy(np.arange(8, dtype=np.float32) * 10)
+    k = ti.field(ti.i32, shape=8)
+    k.from_numpy(np.arange(8, dtype=np.int32) + 100)
+    h = HaloSlots(SerialComm(), 8)
+    h.set_plan([np.array([0, 2])], [np.array([6, 7])])
+    h.exchange(x, 3, np.float32)
+    h.exchange(p, 1, np.float32)
+    h.exchange(k, 1, np.int32)
+    xs = x.to_numpy()
+    assert xs[6].tolist() == [0, 1, 2] and xs[7].tolist() == [6, 7, 8] and xs[5].tolist() == [15, 16, 17]
+    assert p.to_numpy()[[6, 7]].tolist() == [0, 20] and k.to_numpy()[[5, 6, 7]].tolist() == [105, 100, 102]
+    with pytest.raises(IndexError):
+        h.set_plan([np.array([1, 8])], [np.array([0, 1])])
+    with pytest.raises(IndexError):
+        h.set_plan([np.array([1])], [np.array([-1])])
+
+
 def test_grid_rebucket_follows_a_renumbering_and_guards_its_cells(ti32):
     """A rank renumbers its particles at every layout and carries each one's cell of the step's last build with it
     (grid.rebucket), so that the probes read the grid the step left: the cells' particle sets are the built ones
