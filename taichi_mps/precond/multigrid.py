@@ -127,12 +127,12 @@ class CellMultigrid:
 
     def regrow(self) -> list:
         """After a setup that found more occupied cells than slots (``short`` > 0): REGROW times what the levels
-        asked, scaled by the worst level's shortfall (a coarse level saw only the fine level's kept cells).  The
-        next step's kernels compile again.  Returns the new slots."""
+        asked: every level's slots times the worst level's shortfall (a coarse level saw only the fine level's kept
+        cells, so it asked too few), REGROW over that.  The next step's kernels compile again.  Returns the new
+        slots."""
         wanted = self.wanted.to_numpy().astype(np.float64)
         f = max(1.0, float(np.max(wanted / np.maximum(self.caps, 1))))
-        caps = [min(n, max(c, int(math.ceil(REGROW * f * max(w, c))) + CAP_SLACK))
-                for n, c, w in zip(self.sizes, self.caps, wanted)]
+        caps = [min(n, int(math.ceil(REGROW * f * c)) + CAP_SLACK) for n, c in zip(self.sizes, self.caps)]
         self._place(caps)
         self.regrowths += 1
         return caps
