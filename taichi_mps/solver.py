@@ -29,7 +29,7 @@ from .grid import NeighbourGrid
 from .lattice import lattice_constants
 from .operators import Operators
 from .pressure import PressureSolver, SolveStats
-from .reduce import decode_max_host, max_nonneg
+from .reduce import PartialMax, decode_max_host, max_nonneg
 from .state import ParticleState
 
 FORCE_COURANT = 0.1         # choose_dt's force bounds: a dt^2 <= 0.1 l0, whatever the velocity Courant target
@@ -181,7 +181,6 @@ class MPSSolver:
         self._reduce_rel = ti.field(ti.i32, shape=())   # max |u - u_tank| as f32 bits (the shifting's scale)
         # on a GPU the three maxima go through per-warp partial maxima (reduce.PartialMax): one address for every
         # particle serialises there
-        from .reduce import PartialMax
         self._pmax = PartialMax(self.N, slots=3) if arch_is_gpu else None
         self._partial_max = self._pmax is not None       # for ti.static
         self._status = ti.field(ti.i32, shape=len(self.STATUS))

@@ -539,7 +539,7 @@ class RankSolver:
         for name, f, c in self._fields():
             if name == "kind":                 # a slot's kind never changes
                 continue
-            self.halo_slots.exchange(f, c, np.int32 if name in ("surface", "active") else real)
+            self.halo_slots.exchange(f, c, np.int32 if f.dtype == ti.i32 else real)
         self.halo_rows.exchange_int(self.local.ppe.unknown)
         self.exchange_s["mid_step_halo"] += time.perf_counter() - t0
 
