@@ -333,12 +333,12 @@ def test_halo_rows_gather_scatter_and_plan_guard(ti32):
     the field with it unchecked)."""
     import taichi as ti
     from taichi_mps.parallel.comm import SerialComm
-    from taichi_mps.parallel.rank import HaloRows
+    from taichi_mps.parallel.rank import HaloSlots
     f = ti.field(ti.f32, shape=10)
     f.from_numpy(np.arange(10, dtype=np.float32))
-    h = HaloRows(SerialComm(), 10, ti.f32)
+    h = HaloSlots(SerialComm(), 10)
     h.set_plan([np.array([1, 2, 3])], [np.array([7, 8, 9])])
-    h.exchange(f)
+    h.exchange(f, 1, np.float32)
     assert list(f.to_numpy()) == [0, 1, 2, 3, 4, 5, 6, 1, 2, 3]
     with pytest.raises(IndexError):
         h.set_plan([np.array([1, 10])], [np.array([0, 1])])

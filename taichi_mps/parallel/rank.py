@@ -139,53 +139,11 @@ def start_plan(case, particles, size: int) -> dict:
 
 
 @ti.data_oriented
-class HaloRows:
-    """The CG's halo-row refresh: the rows other ranks asked for gathered from a field in one kernel, and the rows
-    received scattered into it in another (only those rows cross the device boundary).  The plans' indices are
-    checked against the field's length on the host when they are made (``set_plan``)."""
-
-    def __init__(self, comm, n_rows: int, real):
-        self.comm, self.n_rows = comm, int(n_rows)
-        self.np_real = np.float64 if real == ti.f64 else np.float32
-        self.set_plan([np.zeros(0, np.int64)] * comm.size, [np.zeros(0, np.int64)] * comm.size)
-
-    def set_plan(self, send_rows, recv_rows):
-        for ix in list(send_rows) + list(recv_rows):
-            if len(ix) and (ix.min() < 0 or ix.max() >= self.n_rows):
-                raise IndexError(f"halo plan names row {int(ix.min())}..{int(ix.max())} of {self.n_rows}")
-        self.send_counts = [len(ix) for ix in send_rows]
-        self.recv_counts = [len(ix) for ix in recv_rows]
-        self.send_idx = np.ascontiguousarray(np.concatenate(list(send_rows)).astype(np.int32))
-        self.recv_idx = np.ascontiguousarray(np.concatenate(list(recv_rows)).astype(np.int32))
-
-    @ti.kernel
-    def _gather(self, src: ti.template(), idx: ti.types.ndarray(), out: ti.types.ndarray()):
-        for k in range(idx.shape[0]):
-            out[k] = src[idx[k]]
-
-    @ti.kernel
-    def _scatter(self, dst: ti.template(), idx: ti.types.ndarray(), vals: ti.types.ndarray()):
-        for k in range(idx.shape[0]):
-            dst[idx[k]] = vals[k]
-
-    def exchange(self, field, dtype=None):
-        out = np.zeros(len(self.send_idx), dtype or self.np_real)
-        if len(out):
-            self._gather(field, self.send_idx, out)
-        vals = self.comm.alltoallv(out, self.send_counts, self.recv_counts)
-        if len(vals):
-            self._scatter(field, self.recv_idx, vals)
-
-    def exchange_int(self, field):
-        """The same for an i32 field (the PPE's unknown flags)."""
-        self.exchange(field, np.int32)
-
-
-@ti.data_oriented
 class HaloSlots:
-    """The mid-step halo exchange: every per-particle field's values on the halo slots other ranks asked for,
-    gathered in one kernel per field (vector fields by component) and scattered into the asking rank's slots in
-    another; only those slots cross the device boundary.  The plan's indices are checked on the host."""
+    """A halo refresh: a field's values on the slots other ranks asked for, gathered in one kernel (vector fields by
+    component) and scattered into the asking rank's slots in another; only those slots cross the device boundary.
+    One plan over the PPE rows (the CG's vectors, the unknown flags), one over every slot (the mid-step exchange).
+    The plan's indices are checked against the fields' length on the host when they are made (``set_plan``)."""
 
     def __init__(self, comm, n_slots: int):
         self.comm, self.n = comm, int(n_slots)
@@ -297,7 +255,8 @@ class RankSolver:
             loc.t, loc.step_count, loc.timer, loc.last_vmax, loc.last_amax, loc.last_rel_speed = clock
         self.n_local = self.local.N
         self.rows_local = self.local.ppe.rows
-        self.halo_rows = HaloRows(self.comm, self.rows_local, self.local.real)
+        self._np_real = np.float64 if self.local.real == ti.f64 else np.float32
+        self.halo_rows = HaloSlots(self.comm, self.rows_local)
         self.halo_slots = HaloSlots(self.comm, self.n_local)
         self.gid = np.full(self.n_local, -1, np.int64)
         self.owned = np.zeros(self.n_local, bool)
@@ -368,7 +327,7 @@ class RankSolver:
     def exchange_rows(self, field):
         """field[i] of every halo row i <- its owner's value (one all-to-all of the rows each rank asked for)."""
         t0 = time.perf_counter()
-        self.halo_rows.exchange(field)
+        self.halo_rows.exchange(field, 1, self._np_real)
         self.exchange_s["cg_halo_rows"] += time.perf_counter() - t0
 
     # -- refresh: migration, halo, load balance ----------------------------------------------------------------------
@@ -535,12 +494,11 @@ class RankSolver:
         """The halo slots' per-particle values and PPE flags from their owners (after step 5, see the module's doc);
         the local solver rebuilds its grid after it."""
         t0 = time.perf_counter()
-        real = np.float64 if self.local.real == ti.f64 else np.float32
         for name, f, c in self._fields():
             if name == "kind":                 # a slot's kind never changes
                 continue
-            self.halo_slots.exchange(f, c, np.int32 if f.dtype == ti.i32 else real)
-        self.halo_rows.exchange_int(self.local.ppe.unknown)
+            self.halo_slots.exchange(f, c, np.int32 if f.dtype == ti.i32 else self._np_real)
+        self.halo_rows.exchange(self.local.ppe.unknown, 1, np.int32)
         self.exchange_s["mid_step_halo"] += time.perf_counter() - t0
 
     def _cuts_within_boxes(self, hist) -> np.ndarray:
