@@ -68,7 +68,7 @@ class NeighbourGrid:
         return cid
 
     # -- build ---------------------------------------------------------------------------------------------------
-    @ti.kernel
+    @ti.func
     def _count(self, x: ti.template(), active: ti.template()):
         for c in self.cell_count:
             self.cell_count[c] = 0
@@ -106,30 +106,44 @@ class NeighbourGrid:
         # exclusive scan of the nchunk chunk totals (serial: there are n / 1024 of them); the grand total last
         scan_totals(self.chunk_sum, nchunk)
 
-    @ti.kernel
-    def _scatter(self):
+    @ti.func
+    def _scatter_rows(self):
         for c in range(self.ncell):
             self.cell_start[c] += self.chunk_sum[c // SCAN_CHUNK]
             self.cell_count[c] = 0  # reused as the fill cursor
-        self.cell_start[self.ncell] = self.chunk_sum[self.nchunk]
+        for t0 in range(1):
+            self.cell_start[self.ncell] = self.chunk_sum[self.nchunk]
         for i in self.particle_cell:
             cid = self.particle_cell[i]
             if cid >= 0:
                 slot = ti.atomic_add(self.cell_count[cid], 1)
                 self.cell_particles[self.cell_start[cid] + slot] = i
 
+    @ti.kernel
+    def _scatter(self):
+        self._scatter_rows()
+
+    @ti.kernel
+    def _build(self, x: ti.template(), active: ti.template(), phase: ti.i32):
+        """The whole build as one launch of top-level loops (each runs once the one before has finished): count,
+        the chunked prefix sum, scatter, and (phase >= 0) the step's record of what it excluded."""
+        self._count(x, active)
+        scan_chunks(self.cell_count, self.cell_start, self.ncell, self.chunk_sum)
+        scan_totals(self.chunk_sum, self.nchunk)
+        self._scatter_rows()
+        for t0 in range(1):
+            if phase >= 0:
+                self._note_row(phase)
+
     def build(self, x, active, phase: int = -1):
         """Bucket every active particle.  With ``phase = -1`` returns the number newly excluded (left the domain, or
         non-finite: then ``first_nonfinite`` holds the lowest such id, else 2**31 - 1) by this build, a read from the
         device.  With a phase id >= 0 it reads nothing: the count goes to ``step_new`` and a non-finite position's
-        id and phase to ``nonfinite_id`` / ``nonfinite_phase``, for one read at the end of the step."""
-        self._count(x, active)
-        self._scan_chunks()
-        self._scan_totals(self.nchunk)
-        self._scatter()
+        id and phase to ``nonfinite_id`` / ``nonfinite_phase``, for one read at the end of the step.  One kernel
+        launch either way (small scenes are bound by launches: a step builds the grid three times)."""
+        self._build(x, active, phase)
         if phase < 0:
             return self.n_newly_excluded[None]
-        self._note(phase)
         return None
 
     @ti.kernel
@@ -161,8 +175,8 @@ class NeighbourGrid:
         self.nonfinite_phase[None] = -1
         self.nonfinite_id[None] = 2147483647
 
-    @ti.kernel
-    def _note(self, phase: ti.i32):
+    @ti.func
+    def _note_row(self, phase):
         self.step_new[None] += self.n_newly_excluded[None]
         if self.first_nonfinite[None] < 2147483647 and self.nonfinite_phase[None] < 0:
             self.nonfinite_phase[None] = phase
