@@ -60,7 +60,7 @@ def worker(cfg: dict) -> dict:
 
     from .arch import init_taichi
     from .config import load_case
-    from .solver import PHASES, MPSSolver
+    from .solver import MPSSolver
 
     used0, gpu_name = _gpu_used_mib() if cfg["arch"] == "cuda" else (None, None)
     case = load_case(cfg["case"], dim=cfg.get("dim"), overrides=cfg.get("overrides", []))
@@ -78,7 +78,7 @@ def worker(cfg: dict) -> dict:
     ti.sync()
     warm_s = time.perf_counter() - tw
     solver.timer.enabled = True
-    solver.timer.totals = {p: 0.0 for p in PHASES}
+    solver.timer.reset()
     its = []
     ts = time.perf_counter()
     info = None
@@ -90,6 +90,7 @@ def worker(cfg: dict) -> dict:
     loop = time.perf_counter() - ts
     K = cfg["steps"]
     phases_ms = {p: 1e3 * v / max(K, 1) for p, v in solver.timer.totals.items()}
+    ppe_parts_ms = {p: 1e3 * v / max(K, 1) for p, v in solver.timer.parts.items()}
     step_ms = 1e3 * loop / max(K, 1)
     N = solver.N
     total_its = int(sum(its))
@@ -158,7 +159,7 @@ def worker(cfg: dict) -> dict:
         "particles": solver.counts(), "N": N, "unknowns": n_unknown, "ppe_rows": ppe.rows,
         "ppe_nonzeros_offdiag": nnz, "ppe_row_max": int(ppe.max_row[None]), "ppe_row_slots": ppe.K,
         "steps": K, "warmup_steps": cfg["warmup"], "setup_s": setup, "warmup_s": warm_s,
-        "step_ms": step_ms, "phase_ms": phases_ms,
+        "step_ms": step_ms, "phase_ms": phases_ms, "ppe_parts_ms": ppe_parts_ms,
         "cg_iterations_per_step": total_its / max(K, 1), "cg_iteration_ms": cg_iter_ms,
         "cg_serial": ppe.serial is not None,
         "cg_bare_iteration_ms": bare_iter_ms, "spmv_ms": spmv_ms,
@@ -328,6 +329,15 @@ def table(results) -> str:
     if ok and ok[0].get("code"):
         c = ok[0]["code"]
         lines.append(f"code: taichi_mps {c['taichi_mps']} (git {c['git_commit'] or 'unknown'}), Taichi {c['taichi']}")
+    for r in ok:
+        pp = r.get("ppe_parts_ms")
+        if pp:      # the PPE's fixed cost: its phase less the CG iterations at the bare iteration's price
+            its = r["cg_iterations_per_step"] * r["cg_bare_iteration_ms"]
+            bare = ("one serial kernel" if r.get("cg_serial") else
+                    f"its iterations at the bare iteration's price {its:.2f}")
+            lines.append(f"{r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''}: PPE parts per step: "
+                         f"assembly {pp['ppe_assemble']:.2f}, preconditioner setup {pp['ppe_setup']:.2f}, CG "
+                         f"{pp['ppe_cg']:.2f} ({bare}), ghosts {pp['ppe_ghosts']:.2f} ms")
     for r in ok:
         lines.append(f"{r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''}: copy bandwidth "
                      f"{r['copy_bandwidth_GBs']:.0f} GB/s, CG iteration moves {r['cg_iteration_bytes'] / 1e6:.1f} MB"

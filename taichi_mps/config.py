@@ -108,6 +108,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # give much below 1e-6 on these systems (its rounding alone leaves that much, pressure.PressureSolver.reachable)
         "cg_tol": ("float", 0.0, _NONNEG),
         "cg_max_iter": ("int", 2000, _POS),
+        # a solve also stops when its true residual is within cg_floor times the smallest one the precision can give
+        # on the system (pressure.PressureSolver.reachable): more iterations cannot lower it.  0 = cg_tol only
+        "cg_floor": ("float", 2.0, _NONNEG),
         # PPE preconditioner (taichi_mps/precond/): jacobi; multigrid (aggregation on the neighbour grid's cells,
         # one Jacobi sweep of weight mg_omega around each coarse correction, scaled by mg_correction); additive
         # (Jacobi plus the same cycle's correction over the cells, no fine-level sweep); auto = additive where the CG
@@ -299,6 +302,7 @@ class Case:
     restitution: float
     cg_tol: float
     cg_max_iter: int
+    cg_floor: float
     preconditioner: str
     mg_omega: float
     mg_correction: float

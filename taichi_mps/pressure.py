@@ -48,9 +48,22 @@ class SolveStats:
     max_row: int = 0      # off-diagonal entries of the fullest row (slots it needs)
     reachable: float = 0.0  # the smallest relative residual the storage precision can give on this system (estimate)
     restarts: int = 0     # residual replacements (the recursive residual had met tol, the true one had not)
+    at_floor: bool = False  # converged at cg_floor x reachable, above tol: the precision's floor, not the tolerance
 
 
 from .errors import NeighbourOverflow  # noqa: E402,F401  (re-exported)
+
+
+class _NoTimer:
+    """A disabled stand-in for solver.PhaseTimer (a bare solve: tests, bench's CG timing)."""
+    def part_start(self):
+        pass
+
+    def part(self, name):
+        pass
+
+
+_NO_TIMER = _NoTimer()
 
 
 def ppe_rows(kind) -> int:
@@ -69,7 +82,7 @@ class PressureSolver:
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
                  wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None,
-                 dist=None):
+                 dist=None, floor: float = 0.0):
         self.s, self.grid, self.ops = state, grid, ops
         # a multi-rank run (taichi_mps/parallel/rank.py): ``dist.comm`` reduces the dot products over the ranks and
         # ``dist.exchange_rows(field)`` refreshes the halo rows of a CG vector from their owners; state.owned masks
@@ -91,6 +104,7 @@ class PressureSolver:
         # bare solve (tests, bench) reads them here
         self.defer_checks = False
         self._aa = 0.0                   # sum (A_ij p_j)^2 of the last true-residual evaluation
+        self._bb = 0.0                   # |b|^2 of the last solve
         self.alpha_c = compressibility
         from .walls import WALL_ROWS
         self.walls = WALL_ROWS[wall_rows](self)     # numerics.wall_rows
@@ -100,6 +114,7 @@ class PressureSolver:
         self.K = int(slots)
         self.K_lattice = int(lattice_neighbours)
         self.tol = tol
+        self.floor = float(floor)        # numerics.cg_floor: stop at floor x reachable where that is above tol
         self.max_iter = max_iter
         self.check_every = max(1, check_every)
         self.unknown = ti.field(ti.i32, shape=R)
@@ -174,10 +189,13 @@ class PressureSolver:
             return min(1.0, self.gamma * dt / self.gamma_dt_ref)
         return self.gamma
 
-    def assemble(self, dt: float):
+    def assemble(self, dt: float, timer=None):
+        tm = timer if timer is not None else _NO_TIMER
         self.div.update()
         self._assemble(dt, self.gamma_for(dt))
+        tm.part("ppe_assemble")
         self.pc.setup()
+        tm.part("ppe_setup")
 
     @ti.kernel
     def _assemble(self, dt: float, gamma: float):
@@ -431,7 +449,12 @@ class PressureSolver:
         The CG stops on its recursive residual, which in f32 keeps falling after the true residual b - A p has
         stalled.  So at exit the true residual is computed (f64 products); if it misses tol while the recursive
         one met it, the CG restarts from the true residual (residual replacement), at most MAX_RESTARTS times and
-        only while each restart halves it.  The reported residual and flag are the true ones."""
+        only while each restart halves it.  The reported residual and flag are the true ones.
+
+        In f32 a large system's true residual cannot fall below what storing p rounds into it (``reachable``), which
+        can be above tol: a solve then stops at ``floor`` times that instead (its iterations and restarts could not
+        lower it), and counts as converged, ``at_floor``.  The floor of the last solve's residual sets where this
+        solve's recursive residual stops; its own true residual decides."""
         it, restarts, last_true = 0, 0, math.inf
         while True:
             n, rr, bb = self._run(self.max_iter - it)
@@ -443,7 +466,7 @@ class PressureSolver:
             rr_true, self._aa = self._true_residual()
             if self.dist is not None:
                 rr_true, self._aa = self.dist.comm.allreduce(np.array([rr_true, self._aa]))
-            if (rr_true <= self.tol ** 2 * bb or it >= self.max_iter or restarts >= self.MAX_RESTARTS
+            if (rr_true <= self.stop_tol(bb) ** 2 * bb or it >= self.max_iter or restarts >= self.MAX_RESTARTS
                     or not rr_true < 0.25 * last_true):
                 return self._stats(it, rr_true, bb, restarts)
             last_true = rr_true
@@ -453,7 +476,7 @@ class PressureSolver:
         """One CG run from the current p: r = b - A p (f64 products), then iterations until the recursive residual
         meets tol or max_iter.  Returns (iterations, recursive |r|^2, |b|^2); b = 0 gives p = 0."""
         if self.serial is not None:
-            return self.serial.solve(self.tol, max_iter)
+            return self.serial.solve(self.stop_tol(), max_iter)
         bb, rr = self._cg_init()
         if self.dist is not None:
             bb, rz, rr = self.dist.comm.allreduce(np.array([bb, self.rz_new[None], rr]))
@@ -466,7 +489,7 @@ class PressureSolver:
             if self.dist is not None:
                 self.rz_new[None] = float(self.dist.comm.allreduce(float(self.rz_new[None])))
             self._direction_from_z()
-        target = (self.tol ** 2) * bb
+        target = self.stop_tol(bb) ** 2 * bb
         it = 0
         while rr > target and it < max_iter:
             n = min(self.check_every, max_iter - it)
@@ -484,14 +507,25 @@ class PressureSolver:
         eps = 2.0 ** -53 if self.s.real == ti.f64 else 2.0 ** -24
         return eps / math.sqrt(3.0) * math.sqrt(self._aa / bb) if bb > 0 else 0.0
 
+    def stop_tol(self, bb: float | None = None) -> float:
+        """The relative residual a solve stops at: max(tol, floor x reachable), with reachable from the last true
+        residual's sum (A p)^2 over |b|^2 = ``bb`` (None: the last solve's |b|^2)."""
+        if self.floor <= 0.0 or self._aa <= 0.0:
+            return self.tol
+        bb = self._bb if bb is None else bb
+        return max(self.tol, self.floor * self.reachable(bb)) if bb and bb > 0 else self.tol
+
     def _stats(self, it: int, rr: float, bb: float, restarts: int = 0) -> SolveStats:
-        """Iterations, relative residual |r|/|b| and convergence (|r| <= tol |b|) of a solve; b = 0 is solved by 0."""
+        """Iterations, relative residual |r|/|b| and convergence (|r| <= the stop tolerance |b|) of a solve; b = 0 is
+        solved by 0."""
         nu = -1 if self.defer_checks else self.n_unknown[None]
+        self._bb = bb
         if bb == 0.0:
             return SolveStats(0, 0.0, True, nu)
         res = math.sqrt(rr / bb) if math.isfinite(rr) else float("nan")
-        return SolveStats(it, res, bool(rr <= self.tol ** 2 * bb), nu, reachable=self.reachable(bb),
-                          restarts=restarts)
+        conv = bool(rr <= self.stop_tol(bb) ** 2 * bb)
+        return SolveStats(it, res, conv, nu, reachable=self.reachable(bb), restarts=restarts,
+                          at_floor=conv and not rr <= self.tol ** 2 * bb)
 
     # -- ghosts -----------------------------------------------------------------------------------------------------
     @ti.func
@@ -522,27 +556,34 @@ class PressureSolver:
                     pg = ti.max(acc[0] / acc[1], 0.0)
                 self.s.p[i] = pg
 
-    def solve(self, dt: float) -> SolveStats:
-        self.assemble(dt)
+    def solve(self, dt: float, timer=None) -> SolveStats:
+        """Assemble eq. 8 for a step of dt, solve it, set the ghosts' pressures.  ``timer`` (solver.PhaseTimer)
+        times the parts when enabled."""
+        tm = timer if timer is not None else _NO_TIMER
+        tm.part_start()
+        self.assemble(dt, tm)
         if not self.defer_checks:
             fullest = int(self.max_row[None])
             if fullest > self.K:
                 raise self.overflow(fullest)
         stats = self.cg()
+        tm.part("ppe_cg")
         for _ in range(self.release_passes):   # numerics.negative_pressure = "release": water holds no tension
             released = self._release_tension()
             if self.dist is not None:           # every rank takes the same decision (each counts its own rows)
                 released = self.dist.comm.allreduce(int(released))
             if released == 0:
                 break
-            self.assemble(dt)
+            self.assemble(dt, tm)
             again = self.cg()
+            tm.part("ppe_cg")
             again.iterations += stats.iterations
             again.restarts += stats.restarts
             stats = again
         if not self.defer_checks:
             stats.max_row, stats.unknowns = fullest, int(self.n_unknown[None])
         self.interpolate_ghosts()
+        tm.part("ppe_ghosts")
         return stats
 
     def overflow(self, fullest: int) -> NeighbourOverflow:

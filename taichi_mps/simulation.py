@@ -51,9 +51,11 @@ class StepLog:
     courants: list = field(default_factory=list)
     reachable_max: float = 0.0         # the largest relative PPE residual the precision allowed (SolveStats.reachable)
     warned_reachable: bool = False
+    at_floor: int = 0                  # solves that stopped at numerics.cg_floor x reachable, above cg_tol
 
     def add(self, dt, info):
         self.reachable_max = max(self.reachable_max, info.cg.reachable)
+        self.at_floor += int(info.cg.at_floor)
         self.cg_its.append(info.cg.iterations)
         self.cg_res.append(info.cg.residual)
         self.cg_conv.append(float(info.cg.converged))
@@ -318,11 +320,14 @@ class Simulation:
         self.vmax = info.max_speed
         self.ppe_row_max = max(self.ppe_row_max, info.cg.max_row)
         sl.add(dt, info)
-        if not info.cg.converged and info.cg.reachable > self.case.cg_tol and not sl.warned_reachable:
+        if info.cg.reachable > self.case.cg_tol and not sl.warned_reachable and (
+                info.cg.at_floor or not info.cg.converged):
             sl.warned_reachable = True
-            self.log(f"warning: numerics.cg_tol = {self.case.cg_tol:g} is below what {self.case.precision} can "
-                     f"reach on this system (about {info.cg.reachable:.1g}); its solves count as unconverged: "
-                     "raise cg_tol" + (" or use precision = f64" if self.case.precision == "f32" else ""))
+            how = (f"its solves stop at {self.case.cg_floor:g} x that (numerics.cg_floor)" if self.case.cg_floor > 0
+                   else "its solves count as unconverged: raise cg_tol")
+            self.log(f"{'note' if self.case.cg_floor > 0 else 'warning'}: numerics.cg_tol = {self.case.cg_tol:g} is below what {self.case.precision} can "
+                     f"reach on this system (about {info.cg.reachable:.1g}); {how}"
+                     + ("; precision = f64 reaches further" if self.case.precision == "f32" else ""))
         if self.steps_writer:
             self.steps_writer.append(self.solver.t, [dt, info.cg.iterations, info.cg.residual,
                                                      float(info.cg.converged), info.max_speed, info.courant])
@@ -433,6 +438,7 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
         "time_per_step_ms": 1e3 * loop / max(steps_here, 1),
         "time_per_step_ms_after_first": 1e3 * (loop - first_step_s) / max(steps_here - 1, 1),
         "phase_time_s": dict(solver.timer.totals) if solver.timer.enabled else None,
+        "ppe_part_time_s": dict(solver.timer.parts) if solver.timer.enabled else None,
         "cg_iterations_mean": float(np.mean(cg_its)) if cg_its else 0.0,
         "cg_iterations_max": int(np.max(cg_its)) if cg_its else 0,
         "cg_residual_max": float(np.nanmax(cg_res)) if cg_res else 0.0,
@@ -441,6 +447,7 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
         # times the multigrid's aggregate slots were too few and regrown (this process's, or rank 0's solver's)
         "preconditioner_regrowths": int(getattr(solver.ppe.pc, "regrowths", 0)),
         "cg_reachable_max": steplog.reachable_max,
+        "cg_floor": case.cg_floor, "cg_at_floor": steplog.at_floor,
         "dt_min": float(np.min(dts)) if dts else 0.0, "dt_max": float(np.max(dts)) if dts else 0.0,
         "max_courant": float(np.max(courants)) if courants else 0.0,
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,

@@ -36,6 +36,9 @@ FORCE_COURANT = 0.1         # choose_dt's force bounds: a dt^2 <= 0.1 l0, whatev
 GAMMA_REF_COURANT = 0.1     # numerics.gamma_scaling = "time": gamma holds at this Courant number's step
 PHASES = ("neighbour_search", "explicit_forces", "temporary_velocity", "pnd", "surface_detection",
           "ppe_solve", "pressure_gradient", "update")
+# the parts of ppe_solve (PressureSolver.solve): eq. 8's rows, the preconditioner's setup, the CG (its iterations,
+# residual checks and restarts) and the ghost pressures
+PPE_PARTS = ("ppe_assemble", "ppe_setup", "ppe_cg", "ppe_ghosts")
 
 
 from .errors import SimulationError  # noqa: E402,F401  (re-exported)
@@ -55,10 +58,16 @@ class PhaseTimer:
     """Wall time per phase.  Off unless asked for (``--profile``, ``bench``): timing synchronises the device at each
     of the 8 phase boundaries of a step, which a GPU run should not pay for."""
     totals: dict = field(default_factory=lambda: {p: 0.0 for p in PHASES})
+    parts: dict = field(default_factory=lambda: {p: 0.0 for p in PPE_PARTS})
     enabled: bool = False
 
     def __post_init__(self):
         self._t = 0.0
+        self._tp = 0.0
+
+    def reset(self):
+        self.totals = {p: 0.0 for p in PHASES}
+        self.parts = {p: 0.0 for p in PPE_PARTS}
 
     def start(self):
         if self.enabled:
@@ -71,6 +80,19 @@ class PhaseTimer:
             now = time.perf_counter()
             self.totals[phase] += now - self._t
             self._t = now
+
+    def part_start(self):
+        """Start timing the parts of a phase (they do not move the phase's own clock)."""
+        if self.enabled:
+            ti.sync()
+            self._tp = time.perf_counter()
+
+    def part(self, name: str):
+        if self.enabled:
+            ti.sync()
+            now = time.perf_counter()
+            self.parts[name] += now - self._tp
+            self._tp = now
 
 
 def solid_staircase(case, x_solid):
@@ -149,7 +171,7 @@ class MPSSolver:
                                   staircase=(None if case.wall_divergence != "normal" else
                                              dist.local_staircase() if dist is not None else
                                              solid_staircase(case, self.particles.x[self.n_fluid:])),
-                                  dist=dist)
+                                  dist=dist, floor=case.cg_floor)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
@@ -509,7 +531,7 @@ class MPSSolver:
             self.dist.exchange_halo()
             self.grid.build(self.state.x, self.state.active, phase=3)
         tm.lap("surface_detection")
-        stats = self.ppe.solve(dt)                                                        # 6
+        stats = self.ppe.solve(dt, timer=tm)                                              # 6
         tm.lap("ppe_solve")
         self.pressure_gradient()                                                          # 7
         tm.lap("pressure_gradient")

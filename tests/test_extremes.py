@@ -54,22 +54,36 @@ def test_viscosity_zero_and_huge(ti32):
 
 
 def test_cg_tolerance_unreachable(ti32):
-    """A tolerance f32 cannot reach (1e-7: the rounding of p leaves about 1e-6) is reported as such: every solve is
-    counted unconverged on its true residual, which stays above the tolerance and near the estimated reachable
-    level, one warning names that level, and the run continues -- or stops at once with on_cg_failure = "stop".
-    Guards against a CG that reports its recursive f32 residual, which falls below any tolerance."""
+    """A tolerance f32 cannot reach (1e-7: the rounding of p leaves about 1e-6).  With numerics.cg_floor = 0 every
+    solve is counted unconverged on its true residual, which stays above the tolerance and near the estimated
+    reachable level, one warning names that level, and the run continues -- or stops at once with on_cg_failure =
+    "stop".  Guards against a CG that reports its recursive f32 residual, which falls below any tolerance.  With the
+    default floor the solves stop at cg_floor x the reachable level instead, are counted converged "at the floor",
+    and their true residuals are within that bound (guards against a floor stop that stops early or reports the
+    recursive residual)."""
     over = ["numerics.l0=0.04", "dim2.numerics.l0=0.04", "numerics.cg_tol=1e-7", "numerics.cg_max_iter=200"]
-    case = load_case("dambreak", dim=2, overrides=over)
+    case = load_case("dambreak", dim=2, overrides=over + ["numerics.cg_floor=0"])
     lines = []
     res = run_case(case, None, max_steps=10, log=lines.append)
     s = _stable(res)
-    assert s["cg_unconverged"] == 10 and s["cg_residual_max"] > 1e-7
+    assert s["cg_unconverged"] == 10 and s["cg_residual_max"] > 1e-7 and s["cg_at_floor"] == 0
     assert 3e-7 < s["cg_reachable_max"] < 1e-5
     warn = [m for m in lines if m.startswith("warning: numerics.cg_tol")]
     assert len(warn) == 1 and "f64" in warn[0]
-    case = load_case("dambreak", dim=2, overrides=over + ['numerics.on_cg_failure="stop"'])
+    its_plain = s["cg_iterations_mean"]
+    case = load_case("dambreak", dim=2, overrides=over + ["numerics.cg_floor=0", 'numerics.on_cg_failure="stop"'])
     res = run_case(case, None, max_steps=10)
     assert res.status == "failed" and "did not converge" in res.summary["message"] and res.summary["steps"] == 1
+    case = load_case("dambreak", dim=2, overrides=over)
+    assert case.cg_floor == 2.0
+    lines = []
+    res = run_case(case, None, max_steps=10, log=lines.append)
+    s = _stable(res)
+    assert s["cg_unconverged"] == 0 and s["cg_at_floor"] >= 9, s     # the first solve has no floor estimate yet
+    assert 1e-7 < s["cg_residual_max"] <= 2.0 * s["cg_reachable_max"] * 1.5, s
+    assert s["cg_iterations_mean"] < its_plain, (s["cg_iterations_mean"], its_plain)
+    note = [m for m in lines if m.startswith("note: numerics.cg_tol")]
+    assert len(note) == 1 and "numerics.cg_floor" in note[0]
 
 
 def test_very_coarse_column(ti32):
