@@ -78,6 +78,63 @@ mesh_timing() {
 }
 
 case $part in
+s24)  # (~9 min) issue #16 item 2: Courant 0.5 on the card, against the goals of every GPU validation check (the
+      # paper's 3-D dam break, the LNG tank, the spinning cylinder, the 3-D rolling tank), the dam break at the
+      # default Courant number on the same card, 3-D still water at both; first the CUDA test (the one-launch grid
+      # build, the CG's floor stop) and the kernel profile of the paper's size (scripts/kernel_profile.py).
+      # Everything in one tarball (only 8 files come back)
+  w=/tmp/s24; mkdir -p $w
+  pack() { cp "$out"/gpu-s24.txt $w/ 2>/dev/null; tar czf "$out/s24.tgz" -C $w . ; }
+  timeout 100 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee $w/test_cuda.txt
+  pack
+  timeout 60 python3 scripts/kernel_profile.py dambreak --arch cuda --l0 0.01 --warmup 30 --steps 20 --top 45 2>&1 \
+    | grep -v "^\[Taichi\]" | tee $w/kernel_profile-0.01.txt | tail -3
+  pack
+  timeout 75 python3 -m taichi_mps validate --tier full --arch cuda --only dambreak-3d-0.01 --set numerics.courant=0.5 \
+    --out $w/val-c0.5-dambreak 2>&1 | grep -v "^\[Taichi\]" | tail -8 | tee $w/val-c0.5-dambreak.txt
+  pack
+  timeout 240 python3 -m taichi_mps validate --tier full --arch cuda \
+    --only lng-tank-3d,spinning-cylinder-3d,rolling-tank-3d --set numerics.courant=0.5 \
+    --out $w/val-c0.5 2>&1 | grep -v "^\[Taichi\]" | tail -30 | tee $w/val-c0.5.txt
+  pack
+  timeout 75 python3 -m taichi_mps validate --tier full --arch cuda --only dambreak-3d-0.01 --out $w/val-default \
+    2>&1 | grep -v "^\[Taichi\]" | tail -8 | tee $w/val-default.txt
+  pack
+  for c in 0.5 default; do
+    sets=""; [ $c != default ] && sets="--set numerics.courant=$c"
+    timeout 40 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $sets \
+      --out $w/hydrostatic3d-c$c --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-c$c.txt
+    pack
+  done
+  ;;
+s23)  # (~8 min) issue #16: where the PPE's time goes at the paper's size (bench, the PPE's parts) with the V-cycle
+      # and the additive cycle; the 3-D dam break with the wall sensors to t = 1.4 s with the default (the CG now
+      # stops at 2x the f32 floor), the additive cycle, Courant 0.4 and 0.5; one profiled run to t = 0.8 s (the
+      # phases mid-collapse); files in one tarball (2026-12-21's call wrote its logs beside it, 9 files: the
+      # tarball did not come back)
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  w=/tmp/s23; mkdir -p $w
+  for pc in multigrid additive; do
+    timeout 90 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 --cg-iters 10 \
+       --set numerics.preconditioner=$pc --out $w/bench-l0_0.01-$pc 2>&1 | grep -v "^\[Taichi\]" | tail -6 \
+       | tee $w/bench-$pc.txt
+  done
+  for v in default additive c0.4 c0.5; do
+    sets=""
+    case $v in additive) sets="--set numerics.preconditioner=additive";;
+               c0.4) sets="--set numerics.courant=0.4";; c0.5) sets="--set numerics.courant=0.5";; esac
+    d=/tmp/runs/dambreak3d-sensors-0.01-$v
+    timeout 100 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+      --set output.probe_interval=0.001 $sets --out $d --quiet 2>&1 | tail -6 | tee "$out/run-sensors-$v.txt"
+    mkdir -p $w/dambreak3d-sensors-$v; cp $d/summary.json $d/probes.h5 $d/steps.h5 $d/case.toml $w/dambreak3d-sensors-$v/
+    tar czf "$out/s23.tgz" -C $w .
+  done
+  d=/tmp/runs/dambreak3d-0.01-profile
+  timeout 70 python3 -m taichi_mps dambreak --arch cuda --l0 0.01 --t-end 0.8 --profile --out $d --quiet 2>&1 \
+    | tail -4 | tee "$out/run-profile.txt"
+  mkdir -p $w/dambreak3d-0.01-profile; cp $d/summary.json $w/dambreak3d-0.01-profile/
+  tar czf "$out/s23.tgz" -C $w .
+  ;;
 s22)  # (~5 min, the host only) issue #19: memory per rank at 20 M particles per rank on 4 ranks (the paper's dam
       # break at l0 = 2.2 mm, 80 M particles: a layout this project's 23 GB build machine cannot hold)
   ( time timeout 330 python3 -m taichi_mps.parallel.scaling dambreak --l0 0.0022 --ranks 2,4 --memory \
