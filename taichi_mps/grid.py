@@ -14,7 +14,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .scan import CHUNK as SCAN_CHUNK, add_offsets, scan_chunks, scan_totals
+from .scan import CHUNK as SCAN_CHUNK, add_offsets, scan_chunks, scan_totals, totals_size
 
 
 @ti.data_oriented
@@ -30,12 +30,11 @@ class NeighbourGrid:
         if self.ncell > 2**31 - 2:
             raise MemoryError(f"grid of {self.shape} cells is too large; coarsen l0 or shrink the domain")
         self.nchunk = (self.ncell + SCAN_CHUNK - 1) // SCAN_CHUNK
-        self.nchunk_p = (max(N, 1) + SCAN_CHUNK - 1) // SCAN_CHUNK        # for scans over particle ids
         self.lo_v = ti.Vector(list(self.lo), dt=real)
         self.shape_v = ti.Vector(list(self.shape), dt=ti.i32)
         self.cell_count = ti.field(ti.i32, shape=self.ncell)
         self.cell_start = ti.field(ti.i32, shape=self.ncell + 1)
-        self.chunk_sum = ti.field(ti.i32, shape=max(self.nchunk, self.nchunk_p) + 1)
+        self.chunk_sum = ti.field(ti.i32, shape=totals_size(max(self.ncell, N)))   # scan.py's chunk totals
         self.cell_particles = ti.field(ti.i32, shape=max(N, 1))
         self.particle_cell = ti.field(ti.i32, shape=max(N, 1))
         self.n_excluded = ti.field(ti.i32, shape=())
@@ -103,7 +102,7 @@ class NeighbourGrid:
 
     @ti.kernel
     def _scan_totals(self, nchunk: ti.i32):
-        # exclusive scan of the nchunk chunk totals (serial: there are n / 1024 of them); the grand total last
+        # exclusive scan of the nchunk chunk totals (scan.py: in chunks again), the grand total after them
         scan_totals(self.chunk_sum, nchunk)
 
     @ti.func

@@ -1,10 +1,23 @@
 """Exclusive prefix sums on the device, in chunks (the neighbour grid's counting sort, the multigrid's numbering of
-its occupied cells): one thread scans each chunk of CHUNK entries and leaves its total, one thread scans the chunk
-totals (there are n / 1024 of them), then every entry adds its chunk's offset.  ti.funcs of top-level loops: call
-them in this order at a kernel's top level (each loop runs once the one before has finished)."""
+its occupied cells): one thread scans each chunk of CHUNK entries and leaves its total; the chunk totals are scanned
+the same way, in chunks of CHUNK, whose CHUNK-times fewer sums one thread scans; then every entry adds its chunk's
+offset.  ti.funcs of top-level loops: call them in this order at a kernel's top level (each loop runs once the one
+before has finished).
+
+The totals field holds the chunk totals (nchunk of them), the grand total (at nchunk) and the second level's sums
+after it: size it with ``totals_size``.  Two levels keep every serial loop short on a GPU: with one level, a
+410,000-cell grid (the paper's 3-D size) left 401 chunk totals to one thread, 0.13 ms of the build's 0.6 ms on an
+H200, and 401 threads of 1024 serial steps for the chunks, 0.23 ms (Taichi's kernel profiler,
+scripts/kernel_profile.py)."""
 import taichi as ti
 
-CHUNK = 1024
+CHUNK = 128
+
+
+def totals_size(n: int) -> int:
+    """Entries a totals field needs for a scan of n values: the chunk totals, the grand total, the second level."""
+    nchunk = (max(int(n), 1) + CHUNK - 1) // CHUNK
+    return nchunk + 1 + (nchunk + CHUNK - 1) // CHUNK
 
 
 @ti.func
@@ -21,14 +34,25 @@ def scan_chunks(src: ti.template(), dst: ti.template(), n, totals: ti.template()
 
 @ti.func
 def scan_totals(totals: ti.template(), nchunk):
-    """totals[0:nchunk] <- their exclusive scan, the grand total to totals[nchunk] (one thread)."""
-    for t0 in range(1):
+    """totals[0:nchunk] <- their exclusive scan, the grand total to totals[nchunk]: in chunks of CHUNK (their sums
+    after the grand total, at nchunk + 1 + k), the CHUNK-times fewer chunk sums by one thread, then the offsets."""
+    base = nchunk + 1
+    for k in range((nchunk + CHUNK - 1) // CHUNK):
         s = 0
-        for m in range(nchunk):
+        for m in range(k * CHUNK, ti.min((k + 1) * CHUNK, nchunk)):
             t = totals[m]
             totals[m] = s
             s += t
+        totals[base + k] = s
+    for t0 in range(1):
+        s = 0
+        for k in range((nchunk + CHUNK - 1) // CHUNK):
+            t = totals[base + k]
+            totals[base + k] = s
+            s += t
         totals[nchunk] = s
+    for m in range(nchunk):               # reads only the second level (past nchunk), writes only its own entry
+        totals[m] += totals[base + m // CHUNK]
 
 
 @ti.func

@@ -158,3 +158,30 @@ def test_neighbours_after_the_collision_pass_are_those_of_the_new_positions(ti64
         want = set(np.nonzero((d2[i] < re * re) & act)[0]) - {i}
         got = set(nb[i, :cnt[i]]) - {i}
         assert got == want, i
+
+
+@pytest.mark.parametrize("n", [1, 127, 128, 129, 128 * 128, 128 * 128 + 1, 300_001])
+def test_two_level_prefix_sum_equals_numpy(ti_debug, n):
+    """scan.py's exclusive prefix sum (chunks, the chunk totals in chunks, one thread over their sums, offsets),
+    bounds-checked, equals numpy's for sizes at and around the chunk edges and over several second-level chunks
+    (300,001 values: 2,344 chunks, 19 second-level sums).  Catches an offset taken from the wrong level, a chunk
+    edge off by one, or a totals field too small for the second level (an out-of-range write under debug)."""
+    from taichi_mps.scan import CHUNK, add_offsets, scan_chunks, scan_totals, totals_size
+    rng = np.random.default_rng(n)
+    vals = rng.integers(0, 12, size=n).astype(np.int32)
+    src = ti.field(ti.i32, shape=n)
+    dst = ti.field(ti.i32, shape=n)
+    tot = ti.field(ti.i32, shape=totals_size(n))
+    src.from_numpy(vals)
+    nch = (n + CHUNK - 1) // CHUNK
+
+    @ti.kernel
+    def scan():
+        scan_chunks(src, dst, n, tot)
+        scan_totals(tot, nch)
+        add_offsets(dst, n, tot)
+
+    scan()
+    expected = np.concatenate([[0], np.cumsum(vals)[:-1]])
+    assert np.array_equal(dst.to_numpy(), expected)
+    assert int(tot[nch]) == int(vals.sum())
