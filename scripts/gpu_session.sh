@@ -78,31 +78,29 @@ mesh_timing() {
 }
 
 case $part in
-s25)  # (~6.5 min) issue #16: the two-level prefix sums and the row-parallel first multigrid level against the code
-      # before them (in .old/: git archive <commit> taichi_mps cases | tar -x -C .old), bench at the paper's size,
-      # then the CUDA test, the kernel profile, the paper's 3-D dam break (validate) at the default Courant number
-      # and at 0.4, and the spinning cylinder at 0.4.  Everything in one tarball
+s25)  # (~5.5 min) issue #16: the two-level prefix sums and the row-parallel first multigrid level on the card: the
+      # CUDA test first, then bench at the paper's size against the code before them (in .old/: git archive
+      # <commit> taichi_mps cases | tar -x -C .old), the paper's 3-D dam break (validate) at the default Courant
+      # number and at 0.4, the kernel profile last.  Everything in one tarball, packed after each part
   w=/tmp/s25; mkdir -p $w
   pack() { cp "$out"/gpu-s25.txt $w/ 2>/dev/null; tar czf "$out/s25.tgz" -C $w . ; }
-  for k in 1 2; do
-    for code in new old; do
-      dir=.; [ $code = old ] && dir=.old
-      (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
-        --steps 10 --warmup 2 --cg-iters 10 --out $w/bench-$code-$k 2>&1 | grep -v "^\[Taichi\]" | tail -6 \
-        | tee $w/bench-$code-$k.txt)
-    done
-  done
-  pack
   timeout 100 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 | tee $w/test_cuda.txt
   pack
-  timeout 60 python3 scripts/kernel_profile.py dambreak --arch cuda --l0 0.01 --warmup 30 --steps 20 --top 45 2>&1 \
-    | grep -v "^\[Taichi\]" | tee $w/kernel_profile-0.01.txt | tail -3
-  pack
+  for code in new old; do
+    dir=.; [ $code = old ] && dir=.old
+    (cd $dir && PYTHONPATH=/tmp/site:$PWD timeout 70 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda \
+      --steps 10 --warmup 2 --cg-iters 10 --out $w/bench-$code 2>&1 | grep -v "^\[Taichi\]" | tail -6 \
+      | tee $w/bench-$code.txt)
+    pack
+  done
   timeout 75 python3 -m taichi_mps validate --tier full --arch cuda --only dambreak-3d-0.01 --out $w/val-default \
     2>&1 | grep -v "^\[Taichi\]" | tail -8 | tee $w/val-default.txt
   pack
-  timeout 120 python3 -m taichi_mps validate --tier full --arch cuda --only dambreak-3d-0.01,spinning-cylinder-3d \
-    --set numerics.courant=0.4 --out $w/val-c0.4 2>&1 | grep -v "^\[Taichi\]" | tail -14 | tee $w/val-c0.4.txt
+  timeout 70 python3 -m taichi_mps validate --tier full --arch cuda --only dambreak-3d-0.01 \
+    --set numerics.courant=0.4 --out $w/val-c0.4 2>&1 | grep -v "^\[Taichi\]" | tail -8 | tee $w/val-c0.4.txt
+  pack
+  timeout 60 python3 scripts/kernel_profile.py dambreak --arch cuda --l0 0.01 --warmup 30 --steps 20 --top 45 2>&1 \
+    | grep -v "^\[Taichi\]" | tee $w/kernel_profile-0.01.txt | tail -3
   pack
   ;;
 s24)  # (~9 min) issue #16 item 2: Courant 0.5 on the card, against the goals of every GPU validation check (the
