@@ -474,7 +474,8 @@ class PressureSolver:
 
     def _run(self, max_iter: int):
         """One CG run from the current p: r = b - A p (f64 products), then iterations until the recursive residual
-        meets tol or max_iter.  Returns (iterations, recursive |r|^2, |b|^2); b = 0 gives p = 0."""
+        meets the stop tolerance (stop_tol) or max_iter.  Returns (iterations, recursive |r|^2, |b|^2); b = 0 gives
+        p = 0."""
         if self.serial is not None:
             return self.serial.solve(self.stop_tol(), max_iter)
         bb, rr = self._cg_init()
