@@ -10,7 +10,8 @@ fresh process gives a clean memory reading.  A worker
    one stored-matrix SpMV;
 4. measures the device's copy bandwidth (a Taichi copy kernel, read + write bytes / time) and derives the CG
    iteration's bandwidth *floor*: the bytes one iteration must move (each kernel's reads and writes of every particle's
-   entries, the stored slots of the unknown rows, one gather of the direction per slot) divided by that bandwidth;
+   entries, the stored slots of the unknown rows, one gather of the direction per slot, and with the multigrid its
+   cycle's own reads and writes, ``apply_bytes``) divided by that bandwidth;
 5. reports memory: bytes of every Taichi field the run allocated (exact) and, on CUDA, the card's used memory before
    and after (``nvidia-smi``);
 6. times one renumbering of the fluid in cell order with its grid rebuild (``numerics.sort_every``).
@@ -144,7 +145,10 @@ def worker(cfg: dict) -> dict:
     # matvec over the unknown rows' stored slots: column index + value (f16: 2 B), and the gathered d_j
     per_slot = 4 + (2 if case.matrix_precision == "f16" else s) + s
     R = ppe.rows
-    cg_bytes = R * per_row + nnz * per_slot
+    # a stored preconditioner (the multigrid) adds its own cycle's traffic (precond/multigrid.py apply_bytes): the
+    # floor is then that of a preconditioned iteration, not of a Jacobi one
+    pc_bytes = int(ppe.pc.apply_bytes(nnz))
+    cg_bytes = R * per_row + nnz * per_slot + pc_bytes
     floor_ms = 1e3 * cg_bytes / bw if bw else math.nan
     spmv_bytes = R * (4 + 4 + 3 * s) + nnz * per_slot
     fb = solver_bytes(solver)
@@ -165,7 +169,8 @@ def worker(cfg: dict) -> dict:
         "cg_bare_iteration_ms": bare_iter_ms, "spmv_ms": spmv_ms,
         "particle_steps_per_s": N / (step_ms * 1e-3) if K else None,
         "copy_bandwidth_GBs": bw / 1e9 if bw else None,
-        "cg_iteration_bytes": cg_bytes, "cg_floor_ms": floor_ms,
+        "cg_iteration_bytes": cg_bytes, "preconditioner_bytes": pc_bytes, "preconditioner": ppe.pc.name,
+        "cg_floor_ms": floor_ms,
         "cg_iteration_over_floor": bare_iter_ms / floor_ms if floor_ms == floor_ms else None,
         "spmv_bytes": spmv_bytes, "spmv_over_floor": spmv_ms / (1e3 * spmv_bytes / bw) if bw else None,
         "field_bytes": fb, "field_bytes_per_particle": fb / N,
@@ -341,6 +346,8 @@ def table(results) -> str:
     for r in ok:
         lines.append(f"{r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''}: copy bandwidth "
                      f"{r['copy_bandwidth_GBs']:.0f} GB/s, CG iteration moves {r['cg_iteration_bytes'] / 1e6:.1f} MB"
+                     + (f" ({r['preconditioner_bytes'] / 1e6:.1f} MB of them in the {r.get('preconditioner')} cycle)"
+                        if r.get("preconditioner_bytes") else "")
                      + (f", card memory used {r['device_used_mib_after'] - r['device_used_mib_before']:.0f} MiB "
                         f"({r['device_bytes_per_particle']:.0f} B/particle)"
                         if r.get("device_bytes_per_particle") is not None else "")

@@ -255,3 +255,26 @@ def test_multigrid_memory_goes_with_the_water_not_the_tank(ti64):
     # what one stencil per cell of the first level would add for the new cells alone
     dense = (b.M + 3) * 8 * (b.sizes[0] - a.sizes[0])
     assert b.memory_bytes() - a.memory_bytes() < 0.6 * dense
+
+
+def test_cycle_bytes_count_its_two_products_and_every_level(ti64):
+    """bench's floor for a preconditioned iteration (precond/*.apply_bytes): the V-cycle moves at least its two
+    products with A (the restriction's residual and the post-smoothing; each at least the stored slots' columns,
+    weights and gathered values) plus one pass over every level's aggregates' stencils, the additive cycle no product
+    and less, Jacobi nothing beyond the CG's own.  Catches a floor that leaves out the cycle (it/floor then reads
+    3-4x at the paper's size where the cycle runs near its own floor) or counts a level's stencils wrongly."""
+    s = _solver(2, 0.025)
+    ppe_system(s, 1e-3)
+    mg = s.ppe.pc
+    nnz = int(s.ppe.cnt.to_numpy()[s.ppe.unknown.to_numpy() == 1].sum())
+    assert nnz > 0
+    products = 2 * nnz * (4 + 8 + 8)
+    stencils = sum(int(n) for n in mg.n_agg.to_numpy()) * mg.M * 8
+    vcycle = mg.apply_bytes(nnz)
+    assert vcycle >= products + stencils
+    assert vcycle < 3 * (products + stencils) + 200 * s.ppe.rows       # the vectors: a few words per row and level
+    add = _solver(2, 0.025, preconditioner="additive")
+    ppe_system(add, 1e-3)
+    assert 0 < add.ppe.pc.apply_bytes(nnz) < vcycle - products
+    jac = _solver(2, 0.025, preconditioner="jacobi")
+    assert jac.ppe.pc.apply_bytes(nnz) == 0

@@ -23,3 +23,7 @@ class Jacobi:
 
     def memory_bytes(self) -> int:
         return 0
+
+    def apply_bytes(self, nnz: int) -> int:
+        """Nothing beyond the CG's own traffic: z = r / diag is formed in the CG's loops."""
+        return 0

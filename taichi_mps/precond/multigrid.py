@@ -142,6 +142,29 @@ class CellMultigrid:
         fine = (1 if self.additive else 2) * max(self.ppe.rows, 1)
         return w * (fine + sum((self.M + 3) * c for c in self.caps)) + 4 * (sum(self.sizes) + sum(self.caps))
 
+    def apply_bytes(self, nnz: int) -> int:
+        """Bytes one application moves at the least (every field a loop touches read or written once, each gathered
+        value once per use), with the aggregate counts of the last setup: the bandwidth floor of a cycle, for
+        ``bench``.  ``nnz``: the stored off-diagonal entries of the unknown rows."""
+        s = 8 if self.real == ti.f64 else 4
+        vs = 2 if self.ppe.vtype == ti.f16 else s
+        R = max(self.ppe.rows, 1)
+        agg = 4 + 4 + 4                    # unknown, the row's cell, the cell's aggregate
+        matvec = R * (4 + s + s) + nnz * (4 + vs + s)     # count, diagonal, own value; per slot: column, weight, value
+        if self.additive:
+            fine = R * (agg + s + 2 * s)               # restriction of r: an atomic read-modify-write per row
+            fine += R * (agg + 3 * s + s)              # z = r / diag + e0: r, diag, e0, z
+        else:
+            fine = R * (4 + 2 * s + s)                 # pre-smoothing: r, diag -> y
+            fine += R * (agg + 2 * s + 2 * s) + matvec  # restriction of r - A y: r, y, atomic on b0
+            fine += R * (agg + s + 2 * s)              # prolongation: e0, y read-modify-write
+            fine += R * (4 + 3 * s) + matvec           # post-smoothing: r, y, diag -> z
+        n = self.n_agg.to_numpy()
+        M = self.M
+        per_agg = 4 + M * s + M * (4 + s) + 4 * s    # its cell, stencil, its neighbours' index and value, own vectors
+        coarse = sum(2 * int(n[l]) * per_agg for l in range(self.L))   # the down and the up sweep of each level
+        return int(fine + coarse)
+
     def stencil(self, level: int) -> np.ndarray:
         """Level ``level``'s stencils as (3^D, cells of the level), 0 for a cell with no aggregate (tests)."""
         n = int(self.n_agg.to_numpy()[level])
