@@ -102,19 +102,23 @@ def test_simulation_steps_and_closes():
 @pytest.mark.slow
 def test_many_runs_in_one_process_hold_one_runs_memory():
     """Taichi frees fields only on reset, so the API restarts a Taichi it started between runs: 20 small runs
-    in one process.  Measured: resident memory grows by about 5 MB over 20 runs this way, against 12 MB a run
-    under a Taichi the caller started (and never reset).  Guards against runs that pile up fields and kernels."""
+    in one process.  Measured: resident memory grows by about 5 MB over 20 runs this way on one machine, against
+    12 MB a run under a Taichi the caller started (and never reset).  On another (2026-12-22, the code of the day
+    and of the day before alike) it rose by 47-53 MB over the 18 runs after the second, in steps of 1-20 MB that
+    came ever rarer, 18-23 MB of it over the last ten: the allocator's arenas, not runs piling up.  So the growth
+    is taken over the last ten runs, where 12 MB a run would add about 120 MB.  Guards against runs that pile up
+    fields and kernels."""
     code = ("import os, taichi_mps as tm\n"
             "rss = lambda: int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE')\n"
             "m = []\n"
             "for k in range(20):\n"
             "    tm.run('hydrostatic', overrides={'numerics.l0': 0.05, 'numerics.t_end': 0.005}, log=lambda s: None)\n"
             "    m.append(rss())\n"
-            "print((m[-1] - m[2]) / 2**20)\n")
+            "print((m[-1] - m[9]) / 2**20)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     growth_mib = float(out.stdout.strip().splitlines()[-1])
-    assert growth_mib < 40, growth_mib
+    assert growth_mib < 60, growth_mib     # half of what a 12 MB-a-run pile-up would add
 
 
 @pytest.mark.slow
