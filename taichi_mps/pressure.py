@@ -37,6 +37,7 @@ import taichi as ti
 from .geometry import GHOST, WALL
 from .operators import weight
 from .reduce import PartialSums
+from .timing import PhaseTimer
 
 
 @dataclass
@@ -52,18 +53,6 @@ class SolveStats:
 
 
 from .errors import NeighbourOverflow  # noqa: E402,F401  (re-exported)
-
-
-class _NoTimer:
-    """A disabled stand-in for solver.PhaseTimer (a bare solve: tests, bench's CG timing)."""
-    def part_start(self):
-        pass
-
-    def part(self, name):
-        pass
-
-
-_NO_TIMER = _NoTimer()
 
 
 def ppe_rows(kind) -> int:
@@ -190,7 +179,7 @@ class PressureSolver:
         return self.gamma
 
     def assemble(self, dt: float, timer=None):
-        tm = timer if timer is not None else _NO_TIMER
+        tm = timer if timer is not None else PhaseTimer()     # disabled: marks nothing
         self.div.update()
         self._assemble(dt, self.gamma_for(dt))
         tm.part("ppe_assemble")
@@ -558,9 +547,9 @@ class PressureSolver:
                 self.s.p[i] = pg
 
     def solve(self, dt: float, timer=None) -> SolveStats:
-        """Assemble eq. 8 for a step of dt, solve it, set the ghosts' pressures.  ``timer`` (solver.PhaseTimer)
+        """Assemble eq. 8 for a step of dt, solve it, set the ghosts' pressures.  ``timer`` (timing.PhaseTimer)
         times the parts when enabled."""
-        tm = timer if timer is not None else _NO_TIMER
+        tm = timer if timer is not None else PhaseTimer()
         tm.part_start()
         self.assemble(dt, tm)
         if not self.defer_checks:

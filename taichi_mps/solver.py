@@ -16,8 +16,7 @@ never imports output, plotting or rendering, and it never calls ``ti.init``.
 """
 
 import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -31,14 +30,10 @@ from .operators import Operators
 from .pressure import PressureSolver, SolveStats
 from .reduce import PartialMax, decode_max_host, max_nonneg
 from .state import ParticleState
+from .timing import PhaseTimer
 
 FORCE_COURANT = 0.1         # choose_dt's force bounds: a dt^2 <= 0.1 l0, whatever the velocity Courant target
 GAMMA_REF_COURANT = 0.1     # numerics.gamma_scaling = "time": gamma holds at this Courant number's step
-PHASES = ("neighbour_search", "explicit_forces", "temporary_velocity", "pnd", "surface_detection",
-          "ppe_solve", "pressure_gradient", "update")
-# the parts of ppe_solve (PressureSolver.solve): eq. 8's rows, the preconditioner's setup, the CG (its iterations,
-# residual checks and restarts) and the ghost pressures
-PPE_PARTS = ("ppe_assemble", "ppe_setup", "ppe_cg", "ppe_ghosts")
 
 
 from .errors import SimulationError  # noqa: E402,F401  (re-exported)
@@ -51,48 +46,6 @@ class StepInfo:
     max_speed: float
     courant: float
     excluded_new: int
-
-
-@dataclass
-class PhaseTimer:
-    """Wall time per phase.  Off unless asked for (``--profile``, ``bench``): timing synchronises the device at each
-    of the 8 phase boundaries of a step, which a GPU run should not pay for."""
-    totals: dict = field(default_factory=lambda: {p: 0.0 for p in PHASES})
-    parts: dict = field(default_factory=lambda: {p: 0.0 for p in PPE_PARTS})
-    enabled: bool = False
-
-    def __post_init__(self):
-        self._t = 0.0
-        self._tp = 0.0
-
-    def reset(self):
-        self.totals = {p: 0.0 for p in PHASES}
-        self.parts = {p: 0.0 for p in PPE_PARTS}
-
-    def start(self):
-        if self.enabled:
-            ti.sync()
-            self._t = time.perf_counter()
-
-    def lap(self, phase: str):
-        if self.enabled:
-            ti.sync()
-            now = time.perf_counter()
-            self.totals[phase] += now - self._t
-            self._t = now
-
-    def part_start(self):
-        """Start timing the parts of a phase (they do not move the phase's own clock)."""
-        if self.enabled:
-            ti.sync()
-            self._tp = time.perf_counter()
-
-    def part(self, name: str):
-        if self.enabled:
-            ti.sync()
-            now = time.perf_counter()
-            self.parts[name] += now - self._tp
-            self._tp = now
 
 
 def solid_staircase(case, x_solid):
