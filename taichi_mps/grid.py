@@ -96,11 +96,6 @@ class NeighbourGrid:
             self.particle_cell[i] = cid
 
     @ti.kernel
-    def _scan_chunks(self):
-        # exclusive scan of the counts inside each chunk (one thread per chunk), chunk totals to chunk_sum
-        scan_chunks(self.cell_count, self.cell_start, self.ncell, self.chunk_sum)
-
-    @ti.kernel
     def _scan_totals(self, nchunk: ti.i32):
         # exclusive scan of the nchunk chunk totals (scan.py: in chunks again), the grand total after them
         scan_totals(self.chunk_sum, nchunk)
@@ -118,8 +113,12 @@ class NeighbourGrid:
                 slot = ti.atomic_add(self.cell_count[cid], 1)
                 self.cell_particles[self.cell_start[cid] + slot] = i
 
-    @ti.kernel
-    def _scatter(self):
+    @ti.func
+    def _bucket(self):
+        """From the counts per cell: their exclusive prefix sum (``cell_start``) and the scatter of the particle ids
+        into ``cell_particles``.  Top-level loops."""
+        scan_chunks(self.cell_count, self.cell_start, self.ncell, self.chunk_sum)
+        scan_totals(self.chunk_sum, self.nchunk)
         self._scatter_rows()
 
     @ti.kernel
@@ -127,9 +126,7 @@ class NeighbourGrid:
         """The whole build as one launch of top-level loops (each runs once the one before has finished): count,
         the chunked prefix sum, scatter, and (phase >= 0) the step's record of what it excluded."""
         self._count(x, active)
-        scan_chunks(self.cell_count, self.cell_start, self.ncell, self.chunk_sum)
-        scan_totals(self.chunk_sum, self.nchunk)
-        self._scatter_rows()
+        self._bucket()
         for t0 in range(1):
             if phase >= 0:
                 self._note_row(phase)
@@ -146,13 +143,14 @@ class NeighbourGrid:
         return None
 
     @ti.kernel
-    def _count_cells(self):
+    def _rebucket(self):
         for c in self.cell_count:
             self.cell_count[c] = 0
         for i in self.particle_cell:
             cid = self.particle_cell[i]
             if cid >= 0:
                 ti.atomic_add(self.cell_count[cid], 1)
+        self._bucket()
 
     def rebucket(self, cells: np.ndarray):
         """Bucket each particle i in cell ``cells[i]`` (-1: in none) instead of where it is: the last build's cells
@@ -163,10 +161,7 @@ class NeighbourGrid:
         if len(cells) != max(self.N, 1) or (len(cells) and (cells.min() < -1 or cells.max() >= self.ncell)):
             raise IndexError(f"rebucket: {len(cells)} cells for {self.N} particles, ids within -1..{self.ncell - 1}")
         self.particle_cell.from_numpy(cells)
-        self._count_cells()
-        self._scan_chunks()
-        self._scan_totals(self.nchunk)
-        self._scatter()
+        self._rebucket()
 
     @ti.kernel
     def reset_step(self):

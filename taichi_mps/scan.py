@@ -21,29 +21,25 @@ def totals_size(n: int) -> int:
 
 
 @ti.func
-def scan_chunks(src: ti.template(), dst: ti.template(), n, totals: ti.template()):
-    """dst[0:n] <- the exclusive scan of src[0:n] within each chunk (src may be dst); chunk k's total to totals[k]."""
+def scan_chunks(src: ti.template(), dst: ti.template(), n, totals: ti.template(), at=0):
+    """dst[0:n] <- the exclusive scan of src[0:n] within each chunk (src may be dst); chunk k's total to
+    totals[at + k]."""
     for k in range((n + CHUNK - 1) // CHUNK):
         s = 0
         for c in range(k * CHUNK, ti.min((k + 1) * CHUNK, n)):
             t = src[c]
             dst[c] = s
             s += t
-        totals[k] = s
+        totals[at + k] = s
 
 
 @ti.func
 def scan_totals(totals: ti.template(), nchunk):
-    """totals[0:nchunk] <- their exclusive scan, the grand total to totals[nchunk]: in chunks of CHUNK (their sums
-    after the grand total, at nchunk + 1 + k), the CHUNK-times fewer chunk sums by one thread, then the offsets."""
+    """totals[0:nchunk] <- their exclusive scan, the grand total to totals[nchunk]: scanned in chunks of CHUNK
+    themselves (their sums after the grand total, at nchunk + 1 + k; those regions do not overlap), the CHUNK-times
+    fewer chunk sums by one thread, then the offsets."""
     base = nchunk + 1
-    for k in range((nchunk + CHUNK - 1) // CHUNK):
-        s = 0
-        for m in range(k * CHUNK, ti.min((k + 1) * CHUNK, nchunk)):
-            t = totals[m]
-            totals[m] = s
-            s += t
-        totals[base + k] = s
+    scan_chunks(totals, totals, nchunk, totals, base)
     for t0 in range(1):
         s = 0
         for k in range((nchunk + CHUNK - 1) // CHUNK):
@@ -51,12 +47,11 @@ def scan_totals(totals: ti.template(), nchunk):
             totals[base + k] = s
             s += t
         totals[nchunk] = s
-    for m in range(nchunk):               # reads only the second level (past nchunk), writes only its own entry
-        totals[m] += totals[base + m // CHUNK]
+    add_offsets(totals, nchunk, totals, base)
 
 
 @ti.func
-def add_offsets(f: ti.template(), n, totals: ti.template()):
-    """f[c] += the offset of c's chunk: the chunked scan made whole."""
+def add_offsets(f: ti.template(), n, totals: ti.template(), at=0):
+    """f[c] += the offset of c's chunk (totals[at + c // CHUNK]): the chunked scan made whole."""
     for c in range(n):
-        f[c] += totals[c // CHUNK]
+        f[c] += totals[at + c // CHUNK]
