@@ -1,11 +1,16 @@
 """Neighbour search: a dense uniform grid over the scene's domain, filled by counting sort (step 1 of the paper).
 
-Cell size is the largest effective radius, so every neighbour of a particle lies in the 3^D cells around its own.
-The grid is sized to the scene's box.  A particle whose cell would fall outside the grid (it left the domain) or
+The reach is the largest effective radius; a cell is the reach over ``subdiv`` (numerics.grid_subdivision), so a
+particle's neighbours lie in the (2 subdiv + 1)^D cells around its own.  The traversal scans only the cells that
+meet the box [x - reach, x + reach], a row at a time: the cells are numbered with the last axis fastest and the
+particles are bucketed in cell order, so the cells of one row along that axis hold one contiguous run of
+``cell_particles``.  With subdiv = 2 it visits 31 % (2-D) and 42 % (3-D) fewer candidates than the 3^D cells of
+the reach, with fewer cell bounds read (docs/performance.md).  The multigrid keeps cells of the reach as its
+first aggregates (``coarse_shape``, ``coarse_cell``).  The grid is sized to the scene's box.  A particle whose cell would fall outside the grid (it left the domain) or
 whose position is not finite is flagged inactive and counted, never written out of range.
 
 Build (``build``) = count particles per cell, exclusive prefix sum -> ``cell_start``, scatter particle ids into
-``cell_particles``.  Traversal (``for_each_neighbour``) loops over the 3^D cells, bounds-checked per axis.
+``cell_particles``.  Traversal (``for_each_neighbour``) loops over the rows of cells within the reach.
 ``fluid_order`` turns the last build into the permutation that puts the fluid in cell order, on the device.
 """
 
@@ -19,13 +24,19 @@ from .scan import CHUNK as SCAN_CHUNK, add_offsets, scan_chunks, scan_totals, to
 
 @ti.data_oriented
 class NeighbourGrid:
-    def __init__(self, dim: int, N: int, domain_lo, domain_hi, cell_size: float, real=ti.f32, serial: bool = False):
-        """``serial``: the build runs as one serial task (small scenes on the CPU, where each parallel loop's
+    def __init__(self, dim: int, N: int, domain_lo, domain_hi, reach: float, real=ti.f32, serial: bool = False,
+                 subdiv: int = 1):
+        """``reach``: the largest radius a traversal must find; ``subdiv``: cells per reach along each axis.
+        ``serial``: the build runs as one serial task (small scenes on the CPU, where each parallel loop's
         dispatch to the thread pool costs more than its work; see ``_build``)."""
+        if not 1 <= int(subdiv) <= 4:
+            raise ValueError(f"grid subdivision must be 1..4, got {subdiv}")
         self.dim = dim
         self.N = N
         self.serial = bool(serial)
-        self.h = float(cell_size)
+        self.reach = float(reach)
+        self.subdiv = int(subdiv)
+        self.h = self.reach / self.subdiv
         self.lo = np.asarray(domain_lo, dtype=float)
         extent = np.asarray(domain_hi, dtype=float) - self.lo
         self.shape = tuple(max(1, int(math.ceil(e / self.h))) for e in extent)
@@ -35,6 +46,8 @@ class NeighbourGrid:
         self.nchunk = (self.ncell + SCAN_CHUNK - 1) // SCAN_CHUNK
         self.lo_v = ti.Vector(list(self.lo), dt=real)
         self.shape_v = ti.Vector(list(self.shape), dt=ti.i32)
+        # cells of the reach, subdiv^D of this grid's each (the multigrid's first aggregates)
+        self.coarse_shape = tuple((n + self.subdiv - 1) // self.subdiv for n in self.shape)
         self.cell_count = ti.field(ti.i32, shape=self.ncell)
         self.cell_start = ti.field(ti.i32, shape=self.ncell + 1)
         self.chunk_sum = ti.field(ti.i32, shape=totals_size(max(self.ncell, N)))   # scan.py's chunk totals
@@ -68,6 +81,32 @@ class NeighbourGrid:
         for a in ti.static(range(self.dim)):
             cid = cid * self.shape_v[a] + c[a]
         return cid
+
+    @ti.func
+    def coarse_cell(self, c):
+        """The cell of the reach (``coarse_shape``, numbered as this grid) that holds this grid's cell ``c`` (a cell
+        id, or -1 for none, kept)."""
+        out = c
+        if ti.static(self.subdiv > 1):
+            if c >= 0:
+                out = 0
+                rest = c
+                mult = 1
+                for b in ti.static(range(self.dim)):
+                    a = ti.static(self.dim - 1 - b)           # the last axis is the fastest
+                    out += (rest % self.shape[a]) // self.subdiv * mult
+                    rest = rest // self.shape[a]
+                    mult *= self.coarse_shape[a]
+        return out
+
+    def coarse_cells(self, cells: np.ndarray) -> np.ndarray:
+        """``coarse_cell`` on the host: this grid's cell ids -> those of the cells of the reach (-1 stays -1)."""
+        cells = np.asarray(cells, np.int64)
+        out = np.full(cells.shape, -1, np.int64)
+        ok = cells >= 0
+        idx = [i // self.subdiv for i in np.unravel_index(cells[ok], self.shape)]
+        out[ok] = np.ravel_multi_index(idx, self.coarse_shape)
+        return out
 
     # -- build ---------------------------------------------------------------------------------------------------
     @ti.func
@@ -269,7 +308,7 @@ class NeighbourGrid:
     # -- traversal -------------------------------------------------------------------------------------------
     @ti.func
     def reduce_near_point(self, pt, x: ti.template(), task: ti.template(), init):
-        """Sum ``task(j, x_j - pt, r)`` over the particles j bucketed in the 3^D cells around the point ``pt`` (a
+        """Sum ``task(j, x_j - pt, r)`` over the particles j bucketed in the cells within the reach of the point ``pt`` (a
         probe point, not a particle); the task makes the radius cut."""
         return self._traverse(-1, pt, x, task, init, 0, True)
 
@@ -284,7 +323,7 @@ class NeighbourGrid:
 
     @ti.func
     def reduce_neighbours(self, i, x: ti.template(), task: ti.template(), init, op: ti.template()):
-        """Sum (op 0) or minimum (op 1) of ``task(i, j, x_ij, r)`` over every j != i in the 3^D cells around i,
+        """Sum (op 0) or minimum (op 1) of ``task(i, j, x_ij, r)`` over every j != i in the cells within the reach of i,
         where x_ij = x_j - x_i.
 
         The task is responsible for the radius cut (its kernel is 0 beyond its effective radius).
@@ -294,16 +333,28 @@ class NeighbourGrid:
     @ti.func
     def _traverse(self, i, pt, x: ti.template(), task: ti.template(), init, op: ti.template(),
                   point: ti.template()):
-        """The one cell loop behind every neighbour reduction: the particles bucketed in the 3^D cells around
-        ``pt``, each cell bounds-checked per axis.  ``point``: pt is a probe point and the task takes (j, d, r);
-        else pt = x_i, particle i itself is skipped and the task takes (i, j, x_ij, r)."""
+        """The one cell loop behind every neighbour reduction: the particles bucketed in the cells that meet the box
+        [pt - reach, pt + reach], one row of cells along the last axis (one run of ``cell_particles``) at a time.
+        The box's cell range is clamped to the grid per axis and a row is read only if it lies inside it, so no
+        position (outside the grid, huge, or NaN) indexes out of range.  ``point``: pt is a probe point and the
+        task takes (j, d, r); else pt = x_i, particle i itself is skipped and the task takes (i, j, x_ij, r)."""
         acc = init
-        cp = self.cell_coord(pt)
-        for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim))):
-            c = cp + off
-            if self.in_grid(c):
-                cid = self.cell_id(c)
-                for k in range(self.cell_start[cid], self.cell_start[cid + 1]):
+        lo = ti.max(self.cell_coord(pt - self.reach), 0)
+        hi = ti.min(self.cell_coord(pt + self.reach), self.shape_v - 1)
+        L = ti.static(self.dim - 1)
+        for row in ti.grouped(ti.ndrange(*([(0, 2 * self.subdiv + 1)] * L))):
+            c = lo
+            ok = lo[L] <= hi[L]
+            for a in ti.static(range(L)):
+                c[a] = lo[a] + row[a]
+                if c[a] > hi[a]:
+                    ok = False
+            if ok:
+                c[L] = lo[L]
+                k0 = self.cell_start[self.cell_id(c)]
+                c[L] = hi[L]
+                k1 = self.cell_start[self.cell_id(c) + 1]
+                for k in range(k0, k1):
                     j = self.cell_particles[k]
                     if ti.static(point):
                         d = x[j] - pt

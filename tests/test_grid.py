@@ -32,11 +32,13 @@ class Collector:
                 self.grid.for_each_neighbour(i, self.x, self.task, 0)
 
 
-@pytest.mark.parametrize("serial", [False, True])
+@pytest.mark.parametrize("serial,subdiv", [(False, 1), (True, 1), (False, 2), (True, 2), (False, 3)])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_neighbours_equal_brute_force(ti64, dim, serial):
-    """Both builds: the parallel loops, and the same loops in one serial task (small CPU scenes).  Catches a
-    particle lost or bucketed twice by the scan or the scatter, a wrong exclusion at the domain's faces."""
+def test_neighbours_equal_brute_force(ti64, dim, serial, subdiv):
+    """Both builds: the parallel loops, and the same loops in one serial task (small CPU scenes); cells of the
+    reach and cells of a half and a third of it (numerics.grid_subdivision).  Catches a particle lost or bucketed
+    twice by the scan or the scatter, a wrong exclusion at the domain's faces, a row of cells left out of the
+    traversal's box or a row run cut short (a neighbour missed)."""
     rng = np.random.default_rng(1)
     lo, hi, re = np.zeros(dim), np.ones(dim), 0.13
     n = 600 if dim == 2 else 1500
@@ -48,7 +50,7 @@ def test_neighbours_equal_brute_force(ti64, dim, serial):
     x.from_numpy(pts)
     active = ti.field(ti.i32, shape=n)
     active.fill(1)
-    grid = NeighbourGrid(dim, n, lo, hi, re, ti.f64, serial=serial)
+    grid = NeighbourGrid(dim, n, lo, hi, re, ti.f64, serial=serial, subdiv=subdiv)
     grid.build(x, active)
     # the grid covers whole cells: [lo, lo + shape * h), which contains [lo, hi]
     top = lo + np.array(grid.shape) * grid.h
@@ -69,6 +71,58 @@ def test_neighbours_equal_brute_force(ti64, dim, serial):
         assert cnt[i] <= K
         assert set(nb[i, :cnt[i]]) == expect
     assert np.all(cnt[~inside] == 0)
+
+
+@ti.data_oriented
+class PointCounter:
+    """Counts the bucketed particles within ``re`` of each query point (grid.reduce_near_point)."""
+    def __init__(self, grid, x, pts, re):
+        self.grid, self.x, self.re = grid, x, re
+        self.pts = ti.Vector.field(pts.shape[1], ti.f32, shape=len(pts))
+        self.pts.from_numpy(pts.astype(np.float32))
+        self.cnt = ti.field(ti.i32, shape=len(pts))
+
+    @ti.func
+    def task(self, j, d, r):
+        return 1 if r < self.re else 0
+
+    @ti.kernel
+    def run(self):
+        for k in self.pts:
+            self.cnt[k] = self.grid.reduce_near_point(self.pts[k], self.x, self.task, 0)
+
+
+@pytest.mark.parametrize("subdiv", [1, 2])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_traversal_of_points_outside_the_grid_stays_in_range(ti_debug, dim, subdiv):
+    """The traversal's box is clamped to the grid axis by axis: query points beyond every face, far away, huge,
+    infinite and NaN read no cell out of range (debug mode checks every field access) and find only what lies
+    within the reach; points inside find brute force's count.  Catches a row read at a clamped-away range (lo past
+    hi on an axis) or a cell bound read at the grid's end."""
+    rng = np.random.default_rng(3)
+    n, re = (800 if dim == 2 else 4000), 0.15
+    pts = rng.uniform(0.0, 1.0, size=(n, dim)).astype(np.float32)
+    x = ti.Vector.field(dim, ti.f32, shape=n)
+    x.from_numpy(pts)
+    active = ti.field(ti.i32, shape=n)
+    active.fill(1)
+    grid = NeighbourGrid(dim, n, np.zeros(dim), np.ones(dim), re, ti.f32, subdiv=subdiv)
+    grid.build(x, active)
+    q = [np.full(dim, v) for v in (-0.1, 1.1, -5.0, 7.0, 1e30, -1e30, np.inf, -np.inf, np.nan, 0.5, 0.99, 0.01)]
+    for a in range(dim):                     # beyond one face only, near the middle of the others
+        for v in (-0.05, 1.05, -3.0, 3.0):
+            p = np.full(dim, 0.5)
+            p[a] = v
+            q.append(p)
+    q = np.array(q, dtype=np.float32)
+    c = PointCounter(grid, x, q, re)
+    c.run()
+    cnt = c.cnt.to_numpy()
+    d = np.linalg.norm(q[:, None, :].astype(np.float64) - pts[None, :, :], axis=-1)
+    finite = np.all(np.isfinite(q), axis=1)
+    expect = np.where(finite, (d < re).sum(1), 0)
+    assert np.array_equal(cnt, expect)
+    assert expect[finite].max() > 10         # the inside points did count particles
 
 
 def test_rebuild_after_leaving(ti64):
@@ -151,7 +205,7 @@ def test_neighbours_after_the_collision_pass_are_those_of_the_new_positions(ti64
     xn = s.state.x.to_numpy()
     crossed = np.any(np.floor((xn - s.grid.lo) / s.grid.h) != cell_before, axis=1)
     assert crossed.sum() > 10                        # the pass did move particles across cell faces
-    re = s.grid.h
+    re = s.grid.reach
     c = Collector(s.grid, s.state.x, s.state.active, re)
     c.run()
     cnt, nb = c.cnt.to_numpy(), c.nb.to_numpy()

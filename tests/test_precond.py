@@ -20,7 +20,7 @@ def _solver(dim, l0, **num):
 
 def _cells(s, idx):
     """Cell of each unknown (the multigrid's first aggregates), from the grid the PPE was assembled on."""
-    return s.grid.particle_cell.to_numpy()[idx]
+    return s.grid.coarse_cells(s.grid.particle_cell.to_numpy()[idx])
 
 
 def _galerkin(A, agg, n):

@@ -534,19 +534,19 @@ class RankSolver:
         """Local grid cell ids -> the scene grid's (the same cells: the box's columns are columns of the scene's
         grid); -1 stays -1."""
         local, scene = self._cell_shapes()
-        return self._recode_cells(cells, local, scene, self.box[0])
+        return self._recode_cells(cells, local, scene, self.box[0] * self.local.grid.subdiv)
 
     def _cells_from_scene(self, cells):
         """The scene grid's cell ids -> this rank's grid's (-1 outside its box)."""
         local, scene = self._cell_shapes()
-        return self._recode_cells(cells, scene, local, -self.box[0])
+        return self._recode_cells(cells, scene, local, -self.box[0] * self.local.grid.subdiv)
 
     def _cell_shapes(self):
         """The local grid's shape and the scene grid's as this rank numbers it (the local one with the axis whole,
         two columns to spare for the rounding of a box's edges)."""
         local = list(self.local.grid.shape)
         scene = list(local)
-        scene[self.axis] = self.dec.ncell + 2
+        scene[self.axis] = (self.dec.ncell + 2) * self.local.grid.subdiv   # the grid's cells: subdiv per column
         return local, scene
 
     def _recode_cells(self, cells, src, dst, shift: int):

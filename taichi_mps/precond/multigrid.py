@@ -84,10 +84,10 @@ class CellMultigrid:
         R = max(self.ppe.rows, 1)
         self.y = None if self.additive else ti.field(s.real, shape=R)  # the fine level's smoothed value
         self.z = ti.field(s.real, shape=R)  # M r
-        shapes = [tuple(int(n) for n in grid.shape)]
+        shapes = [tuple(int(n) for n in grid.coarse_shape)]   # cells of the reach (grid.py), subdivided or not
         while math.prod(shapes[-1]) > coarsest and any(n > 1 for n in shapes[-1]):
             shapes.append(tuple((n + 1) // 2 for n in shapes[-1]))
-        self.shapes = shapes               # level 0 = the neighbour grid's cells
+        self.shapes = shapes               # level 0 = the neighbour grid's cells of the reach
         self.L = len(shapes)
         self.sizes = [math.prod(sh) for sh in shapes]
         self.nchunks = [(n + SCAN_CHUNK - 1) // SCAN_CHUNK for n in self.sizes]
@@ -223,7 +223,7 @@ class CellMultigrid:
     @ti.func
     def _agg(self, i):
         """The first-level aggregate of row i (its cell's), -1 for none (an excluded particle, a cell left out)."""
-        c = self.ppe.grid.particle_cell[i]
+        c = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i])
         a = -1
         if c >= 0:
             a = self.idx[0][c]
@@ -303,17 +303,14 @@ class CellMultigrid:
         P^T A P, atomic adds), and each coarser aggregate gathers its stencil from its 2^D children (A_{l+1} =
         P^T A_l P) in a local array.  Measured on an H200 at the paper's size (kernel profiler), the first level
         gathered by aggregates, each walking its cell's rows, took 1.06 ms of a 22 ms step."""
-        start, members = ti.static(self.ppe.grid.cell_start, self.ppe.grid.cell_particles)
-        cell = ti.static(self.ppe.grid.particle_cell)
         idx0 = ti.static(self.idx[0])
         for I in range(self.sizes[0]):     # a cell is occupied if it holds a row of the cycle
-            occ = 0
-            for k in range(start[I], start[I + 1]):
-                i = members[k]
-                if i < self.ppe.rows:      # (Taichi evaluates both sides of an "and": test the index first)
-                    if self._on(i):
-                        occ = 1
-            idx0[I] = occ
+            idx0[I] = 0
+        for i in range(self.ppe.rows):     # (every writer writes 1: no atomic needed)
+            if self._on(i):
+                c = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i])
+                if c >= 0:
+                    idx0[c] = 1
         self._number(0)
         for l in ti.static(range(1, self.L)):    # a coarse cell is occupied if one of its children is an aggregate
             for K in range(self.sizes[l]):
@@ -336,11 +333,11 @@ class CellMultigrid:
             if self._on(i):                # (row-parallel: the matrix's slot-major reads coalesce; atomic adds)
                 I = self._agg(i)
                 if I >= 0:
-                    ci = self._coord(0, cell[i])
+                    ci = self._coord(0, self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i]))
                     ti.atomic_add(S0[self.center, I], ti.cast(self.ppe.diag[i], self.real))
                     for m in range(self.ppe.cnt[i]):
                         j = self.ppe.col[m, i]
-                        J = cell[j]
+                        J = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[j])
                         if ti.static(self.ppe.s.has_owned):      # a halo column: another rank's block
                             if not self.ppe.s.owned[j]:
                                 J = -1
