@@ -84,6 +84,9 @@ class CellMultigrid:
         R = max(self.ppe.rows, 1)
         self.y = None if self.additive else ti.field(s.real, shape=R)  # the fine level's smoothed value
         self.z = ti.field(s.real, shape=R)  # M r
+        # each row's cell of the reach while the setup runs, then its first-level aggregate (-1: none), which the
+        # cycle reads (one read a row, not the cell and its aggregate)
+        self.row_agg = ti.field(ti.i32, shape=R)
         shapes = [tuple(int(n) for n in grid.coarse_shape)]   # cells of the reach (grid.py), subdivided or not
         while math.prod(shapes[-1]) > coarsest and any(n > 1 for n in shapes[-1]):
             shapes.append(tuple((n + 1) // 2 for n in shapes[-1]))
@@ -223,11 +226,7 @@ class CellMultigrid:
     @ti.func
     def _agg(self, i):
         """The first-level aggregate of row i (its cell's), -1 for none (an excluded particle, a cell left out)."""
-        c = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i])
-        a = -1
-        if c >= 0:
-            a = self.idx[0][c]
-        return a
+        return self.row_agg[i]
 
     @ti.func
     def _parent(self, l: ti.template(), c):
@@ -307,8 +306,9 @@ class CellMultigrid:
         for I in range(self.sizes[0]):     # a cell is occupied if it holds a row of the cycle
             idx0[I] = 0
         for i in range(self.ppe.rows):     # (every writer writes 1: no atomic needed)
+            c = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i])
+            self.row_agg[i] = c            # its cell, for now
             if self._on(i):
-                c = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i])
                 if c >= 0:
                     idx0[c] = 1
         self._number(0)
@@ -331,13 +331,15 @@ class CellMultigrid:
             self.bc[0][k] = 0.0            # the restriction's sums start from zero (the cycle clears them after)
         for i in range(self.ppe.rows):     # A_1 = P^T A P: each row adds its entries into its aggregate's stencil
             if self._on(i):                # (row-parallel: the matrix's slot-major reads coalesce; atomic adds)
-                I = self._agg(i)
+                I = -1
+                if self.row_agg[i] >= 0:
+                    I = idx0[self.row_agg[i]]
                 if I >= 0:
-                    ci = self._coord(0, self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[i]))
+                    ci = self._coord(0, self.row_agg[i])
                     ti.atomic_add(S0[self.center, I], ti.cast(self.ppe.diag[i], self.real))
                     for m in range(self.ppe.cnt[i]):
                         j = self.ppe.col[m, i]
-                        J = self.ppe.grid.coarse_cell(self.ppe.grid.particle_cell[j])
+                        J = self.row_agg[j]
                         if ti.static(self.ppe.s.has_owned):      # a halo column: another rank's block
                             if not self.ppe.s.owned[j]:
                                 J = -1
@@ -346,6 +348,12 @@ class CellMultigrid:
                                 off = self._coord(0, J) - ci
                                 if ti.max(off.max(), -off.min()) <= 1:    # always, for a column on this grid
                                     ti.atomic_add(S0[self._slot(off), I], ti.cast(self.ppe.val[m, i], self.real))
+        for i in range(self.ppe.rows):     # each row's cell -> its aggregate (what the cycle reads)
+            c = self.row_agg[i]
+            a = -1
+            if c >= 0:
+                a = idx0[c]
+            self.row_agg[i] = a
         for l in ti.static(range(self.L - 1)):   # A_{l+1} = P^T A_l P over blocks of 2^D cells
             Sf, Sc, idxf, idxc = ti.static(self.S[l], self.S[l + 1], self.idx[l], self.idx[l + 1])
             for K in range(self.caps[l + 1]):
