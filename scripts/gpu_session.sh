@@ -83,7 +83,7 @@ s26|s26s|s26m)  # issue #16: where a whole run's step goes against bench's from 
       # break to t = 1.42 s with 1 ms probes (validate's run) under --profile, with the adaptive checks (the default)
       # and with checks every 8 iterations (the code before), phases and PPE parts over the whole run and
       # step_time_ms in their summaries (metrics from `plot` afterwards); bench at the paper's size with f32 and f16
-      # weights and with the neighbour grid's cells of the whole radius (grid_subdivision = 1, the code before);
+      # weights and with the neighbour grid's cells of half the radius (grid_subdivision = 2, the CPU's default);
       # a 2-D dam break of 65,109 particles (l0 = 3.5 mm): bench on the card and on the host's CPU, and the kernel
       # profile on the card.  s26s (~5 min): without the 2-D scene.  s26m (~3.5 min, the last resort):
       # the CUDA test and the two runs only, under shorter limits.  Everything in one tarball, packed after each part
@@ -102,9 +102,9 @@ s26|s26s|s26m)  # issue #16: where a whole run's step goes against bench's from 
     pack
   done
   [ $part = s26m ] && exit 0
-  for v in real f16 sub1; do     # sub1: the neighbour grid's cells of the whole radius (the code before)
+  for v in real f16 sub2; do     # sub2: the neighbour grid's cells of half the radius (the CPU's default)
     extra="--set numerics.matrix_precision=real"; [ $v = f16 ] && extra="--set numerics.matrix_precision=f16"
-    [ $v = sub1 ] && extra="--set numerics.grid_subdivision=1"
+    [ $v = sub2 ] && extra="--set numerics.grid_subdivision=2"
     timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 --cg-iters 10 \
       $extra --out $w/bench-$v 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee $w/bench-$v.txt
     pack

@@ -131,9 +131,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # entries) and the step assembles again.  1.6: the fullest rows measured, 46-49 in 3-D (32 lattice
         # neighbours: 52 slots) and 34 in 2-D (28: 45 slots), fit without a regrowth (docs/performance.md)
         "neighbour_capacity": ("float", 1.6, _POS),
-        # neighbour-grid cells per effective radius along each axis (1-4): 2 scans 31 % (2-D) / 42 % (3-D) fewer
-        # candidates than cells of the radius; the neighbour loops measured 25-45 % faster (docs/performance.md)
-        "grid_subdivision": ("int", 2, _POS),
+        # neighbour-grid cells per effective radius along each axis (1-4; 0 = auto: 2 on the CPU, 1 on a GPU).  2
+        # scans 31 % (2-D) / 42 % (3-D) fewer candidates than cells of the radius: steps 20-25 % faster on the CPU;
+        # on a GPU not yet measured, and its cells cost 43 B a particle at the paper's size (docs/performance.md)
+        "grid_subdivision": ("int", 0, _NONNEG),
         # storage of the PPE's off-diagonal weights: the solver's precision, or f16 (2 B a slot, -25 % memory)
         "matrix_precision": (("real", "f16"), "real", None),
     },
@@ -677,8 +678,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
         raise CaseError("numerics.beta_low: must not exceed numerics.beta_surface")
     if nu["neighbour_capacity"] < 1.1:
         raise CaseError("numerics.neighbour_capacity: must be >= 1.1 (slots per lattice neighbour)")
-    if not 1 <= nu["grid_subdivision"] <= 4:
-        raise CaseError(f"numerics.grid_subdivision: {nu['grid_subdivision']} cells per effective radius; use 1 to 4")
+    if not 0 <= nu["grid_subdivision"] <= 4:
+        raise CaseError(f"numerics.grid_subdivision: {nu['grid_subdivision']} cells per effective radius; use 1 to 4, or 0 (auto)")
 
     probes_raw = merged.get("probes", [])
     if not isinstance(probes_raw, list):

@@ -97,7 +97,7 @@ class MPSSolver:
         serial_cg = (not arch_is_gpu) and self.N <= case.cg_serial_below and dist is None
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
                                   max(self.re_pnd, self.re_lap), self.real, serial=serial_cg,
-                                  subdiv=case.grid_subdivision)
+                                  subdiv=case.grid_subdivision or (1 if arch_is_gpu else 2))
         self.ops = Operators(self.state, self.re_pnd, self.re_lap, self.n0, self.lat_lap.n0, self.lat_lap.lambda0,
                              case.clamp_negative_pressure, case.gradient)
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))

@@ -45,6 +45,8 @@ BAD = [
     (with_(["numerics", "l0"], 0.4), "below 2 l0"),
     (with_(["numerics", "cg_tol"], 1e-9), "numerics.cg_tol: 1e-09 cannot be reached in f32"),
     (with_(["numerics", "cg_tol"], -1e-6), "numerics.cg_tol: must be >= 0"),
+    (with_(["numerics", "grid_subdivision"], 5), "numerics.grid_subdivision: 5 cells per effective radius"),
+    (with_(["numerics", "grid_subdivision"], -1), "numerics.grid_subdivision: must be >= 0"),
 ]
 
 
