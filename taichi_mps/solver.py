@@ -549,7 +549,7 @@ class MPSSolver:
               "max_rel_bits", "pc_short")
 
     @ti.kernel
-    def _pack_status(self):
+    def _pack_status(self) -> ti.types.vector(9, ti.i32):
         self._status[0] = self.grid.step_new[None]
         self._status[1] = self.grid.nonfinite_phase[None]
         self._status[2] = self.grid.nonfinite_id[None]
@@ -560,12 +560,13 @@ class MPSSolver:
         self._status[7] = self._reduce_rel[None]
         if ti.static(hasattr(self.ppe.pc, "short")):    # the multigrid had fewer aggregate slots than cells
             self._status[8] = self.ppe.pc.short[None]
+        # returned, not read with to_numpy: that is one more launch and a host array (0.5 ms a read on a 2-core CPU)
+        return ti.Vector([self._status[k] for k in ti.static(range(9))], dt=ti.i32)
 
     def _read_status(self) -> dict:
         """Everything the host needs of a step in one device read: excluded particles, a non-finite position, the
         fullest PPE row, the unknown count and the max speed."""
-        self._pack_status()
-        v = self._status.to_numpy()
+        v = self._pack_status()
         out = {k: int(x) for k, x in zip(self.STATUS, v)}
         out["max_speed"], out["max_acc"], out["max_rel_speed"] = decode_max_host(*(int(b) for b in v[5:8]))
         return out
