@@ -137,6 +137,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "grid_subdivision": ("int", 0, _NONNEG),
         # storage of the PPE's off-diagonal weights: the solver's precision, or f16 (2 B a slot, -25 % memory)
         "matrix_precision": (("real", "f16"), "real", None),
+        # the PPE matrix's layout: "slot" (slot-major: coalesced reads on a GPU), "row" (a row's entries adjacent:
+        # the CPU's caches); auto: row on the CPU, slot on a GPU (docs/performance.md)
+        "matrix_layout": (("auto", "slot", "row"), "auto", None),
     },
     "output": {
         "probe_interval": ("float", 0.005, _POS),  # s of simulated time between probe samples
@@ -324,6 +327,7 @@ class Case:
     neighbour_capacity: float
     grid_subdivision: int
     matrix_precision: str
+    matrix_layout: str
     probe_interval: float
     snapshot_interval: float
     snapshot_fields: tuple

@@ -76,8 +76,12 @@ class PressureSolver:
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
                  wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None,
-                 dist=None, floor: float = 0.0):
+                 dist=None, floor: float = 0.0, row_major: bool = False):
         self.s, self.grid, self.ops = state, grid, ops
+        # the matrix's layout: slot-major (a slot's entries of consecutive rows adjacent: a GPU's threads, one a
+        # row, read them coalesced) or row-major (a row's entries adjacent: one core walks a row in one or two
+        # cache lines; on the CPU the serial CG's step took 40 % less, docs/performance.md)
+        self.row_major = bool(row_major)
         # a multi-rank run (taichi_mps/parallel/rank.py): ``dist.comm`` reduces the dot products over the ranks and
         # ``dist.exchange_rows(field)`` refreshes the halo rows of a CG vector from their owners; state.owned masks
         # the halo rows out of every sum.  None on one process.
@@ -148,8 +152,9 @@ class PressureSolver:
     REGROW = 1.15         # a row fuller than the slots: this many times its entries, for every row
 
     def _place_matrix(self, K: int):
-        """(Re)allocate the column and weight fields for K slots per row, slot-major (consecutive rows of one slot
-        are adjacent), in SNode trees of their own (fieldtree.py), the old ones freed."""
+        """(Re)allocate the column and weight fields for K slots per row, indexed [slot, row] either way, slot-major
+        (consecutive rows of one slot adjacent) or ``row_major`` (a row's slots adjacent), in SNode trees of their
+        own (fieldtree.py), the old ones freed."""
         old = bool(self.matrix_trees)
         if old:
             fieldtree.free(self.matrix_trees)    # Taichi compiles every kernel again: K is a constant in them
@@ -157,8 +162,14 @@ class PressureSolver:
         R = max(self.rows, 1)
 
         def alloc():
-            self.col = ti.field(ti.i32, shape=(self.K, R))
-            self.val = ti.field(self.vtype, shape=(self.K, R))
+            if self.row_major:
+                self.col = ti.field(ti.i32)
+                self.val = ti.field(self.vtype)
+                ti.root.dense(ti.j, R).dense(ti.i, self.K).place(self.col)
+                ti.root.dense(ti.j, R).dense(ti.i, self.K).place(self.val)
+            else:
+                self.col = ti.field(ti.i32, shape=(self.K, R))
+                self.val = ti.field(self.vtype, shape=(self.K, R))
         _, self.matrix_trees = fieldtree.allocate(alloc)
         if old and not self.matrix_trees:      # fields Taichi could not place apart: recompile for the new ones
             from taichi.lang import impl

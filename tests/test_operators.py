@@ -191,6 +191,35 @@ def test_a_row_fuller_than_the_slots_regrows_them_and_the_step_is_the_same(ti64,
     np.testing.assert_allclose(tight.state.p.to_numpy(), roomy.state.p.to_numpy(), rtol=1e-7, atol=1e-7 * 1000 * 9.81)
 
 
+@pytest.mark.parametrize("gpu_path", [False, True])
+def test_the_matrix_layout_changes_no_number(ti64, gpu_path):
+    """The PPE's weights stored slot-major (the GPU's layout) or row-major (the CPU's): the same matrix indexed the
+    same way, so 30 steps of the 2-D dam break give the same particles to round-off (with fast math the compiler
+    may add a row's contiguous entries in another order: 6e-12 Pa apart on the serial path, which repeats itself
+    exactly; the GPU's path adds its dot products in the threads' order as well).  Catches a
+    layout whose fields are placed with their axes swapped (entries of one row read from another's slots) or a
+    regrowth that reallocates in the other layout."""
+    def run(layout):
+        case = resolve({"geometry": {"tank": [1.6, 0.5, 0.8], "fluid": [{"min": [0, 0, 0], "max": [0.4, 0.5, 0.4]}]},
+                        "numerics": {"l0": 0.02, "precision": "f64", "matrix_layout": layout}}, 2)
+        s = MPSSolver(case, gpu_path=gpu_path)
+        assert s.ppe.row_major == (layout == "row")
+        s.build_grid()
+        its = [s.step(1e-3).cg.iterations for _ in range(30)]
+        return s.state.x.to_numpy(), s.state.p.to_numpy(), its
+
+    x1, p1, i1 = run("slot")
+    x2, p2, i2 = run("row")
+    if gpu_path:
+        assert max(abs(a - b) for a, b in zip(i1, i2)) <= 1
+        assert np.max(np.abs(x1 - x2)) < 1e-9
+        np.testing.assert_allclose(p1, p2, rtol=1e-6, atol=1e-6 * 1000 * 9.81 * 0.4)
+    else:
+        assert i1 == i2
+        assert np.max(np.abs(x1 - x2)) < 1e-12
+        np.testing.assert_allclose(p1, p2, rtol=1e-9, atol=1e-9 * 1000 * 9.81 * 0.4)
+
+
 def test_adaptive_residual_checks_stop_at_most_two_iterations_late(ti32):
     """The GPU's residual checks (cg_check_every = 0): batches predicted from the last batch's convergence.  Every
     solve of a 2-D dam break's first 60 steps (the GPU path, run on the CPU) is solved three ways from the same warm
