@@ -147,13 +147,20 @@ def main(argv=None) -> int:
             if gpus and "CUDA_VISIBLE_DEVICES" not in os.environ:     # ranks beyond the GPUs share them
                 os.environ["CUDA_VISIBLE_DEVICES"] = str(comm.local_rank % gpus)
         from .arch import ArchError, init_taichi
+        # everything that can refuse the run before Taichi starts: an early exit with its runtime just started
+        # once ended in SIGSEGV after the error line (the fast tier, under two pytest workers)
+        _check_memory(case)
+        made = None
+        if args.resume is None:
+            made = _root_decides(comm, lambda: _first_missing(args.out if args.out is not None
+                                                              else OUTPUT_ROOT / case.name))
+            run_dir = _root_decides(comm, lambda: _resolve_run_dir(args, case))
         try:
             arch = init_taichi(args.arch, case.precision, debug=args.debug, cpu_threads=threads)
         except ArchError as e:
+            if comm.rank == 0 and args.resume is None:   # the run cannot start: take back the folders it made
+                _remove_new_folders(run_dir, made, run_dir_is_new=args.out is None)
             raise CaseError(str(e)) from None
-        _check_memory(case)
-        if args.resume is None:
-            run_dir = _root_decides(comm, lambda: _resolve_run_dir(args, case))
     except CaseError as e:
         if _world().rank == 0:
             print(f"error: {e}", file=sys.stderr)
@@ -162,6 +169,32 @@ def main(argv=None) -> int:
         sys.stdout = open(os.devnull, "w")
     return _run(case, run_dir, arch, quiet=args.quiet, render=args.render, checkpoint_every=every,
                 resume=args.resume is not None, profile=args.profile, max_steps=args.max_steps)
+
+
+def _first_missing(path: Path):
+    """The outermost folder of ``path`` (itself included) that does not exist yet, or None."""
+    p, missing = Path(path).absolute(), None
+    while not p.exists() and p != p.parent:
+        missing, p = p, p.parent
+    return missing
+
+
+def _remove_new_folders(run_dir: Path, made, run_dir_is_new: bool):
+    """Remove what preparing the run folder created, each folder only while it is empty: the run folder if it is new
+    (``run_dir_is_new``, or inside ``made``) and its parents up to ``made``, the outermost folder that did not exist
+    before.  A run refused after its folder was prepared leaves nothing behind and touches nothing that was there."""
+    p = Path(run_dir).absolute()
+    stop = Path(made).absolute() if made is not None else None
+    if stop is None and not run_dir_is_new:
+        return                                   # --out named a folder that was there: leave it
+    while True:
+        try:
+            p.rmdir()
+        except OSError:
+            return
+        if stop is None or p == stop or stop not in p.parents:
+            return
+        p = p.parent
 
 
 def _gpu_count() -> int:

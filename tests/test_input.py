@@ -95,14 +95,23 @@ def test_bad_cli(args, needle):
     assert "Traceback" not in r.stderr
 
 
-def test_cuda_without_gpu_is_one_line_error():
+def test_cuda_without_gpu_is_one_line_error(tmp_path):
+    """The run folder is prepared before Taichi starts (an exit with its runtime just started once crashed), so a
+    refused arch must take back what it made: the automatic run folder and its new parents, a new nested --out;
+    a --out folder that was already there stays."""
     from conftest import has_cuda
     if has_cuda():
         pytest.skip("a CUDA GPU is present")
-    r = run_cli("hydrostatic", "--arch", "cuda", "--t-end", "0.001")
+    r = run_cli("hydrostatic", "--arch", "cuda", "--t-end", "0.001", cwd=tmp_path)
     assert r.returncode == 2
     assert any(l.startswith("error: --arch cuda: no usable CUDA GPU") for l in r.stderr.splitlines())
     assert "Traceback" not in r.stderr
+    assert not (tmp_path / "output").exists()
+    r = run_cli("hydrostatic", "--arch", "cuda", "--out", str(tmp_path / "a" / "b" / "run"))
+    assert r.returncode == 2 and not (tmp_path / "a").exists()
+    (tmp_path / "mine").mkdir()
+    r = run_cli("hydrostatic", "--arch", "cuda", "--out", str(tmp_path / "mine"))
+    assert r.returncode == 2 and (tmp_path / "mine").is_dir()
 
 
 def test_existing_output_untouched(tmp_path):
