@@ -165,7 +165,11 @@ class NeighbourGrid:
         self._scatter_rows()
 
     @ti.func
-    def _build_rows(self, x: ti.template(), active: ti.template(), phase):
+    def _build_rows(self, x: ti.template(), active: ti.template(), phase, reset):
+        if reset:                          # the step's first build starts the step's record (reset_step)
+            self.step_new[None] = 0
+            self.nonfinite_phase[None] = -1
+            self.nonfinite_id[None] = 2147483647
         self._count(x, active)
         self._bucket()
         for t0 in range(1):
@@ -173,7 +177,7 @@ class NeighbourGrid:
                 self._note_row(phase)
 
     @ti.kernel
-    def _build(self, x: ti.template(), active: ti.template(), phase: ti.i32):
+    def _build(self, x: ti.template(), active: ti.template(), phase: ti.i32, reset: ti.i32):
         """The whole build as one launch of top-level loops (each runs once the one before has finished): count,
         the chunked prefix sum, scatter, and (phase >= 0) the step's record of what it excluded.  ``serial``: the
         same loops inside one serial task (on a 2-core CPU a 4,832-particle scene's build was 11 tasks of 0.9 ms
@@ -181,17 +185,18 @@ class NeighbourGrid:
         if ti.static(self.serial):
             ti.loop_config(serialize=True)
             for t0 in range(1):
-                self._build_rows(x, active, phase)
+                self._build_rows(x, active, phase, reset)
         else:
-            self._build_rows(x, active, phase)
+            self._build_rows(x, active, phase, reset)
 
-    def build(self, x, active, phase: int = -1):
+    def build(self, x, active, phase: int = -1, reset: bool = False):
         """Bucket every active particle.  With ``phase = -1`` returns the number newly excluded (left the domain, or
         non-finite: then ``first_nonfinite`` holds the lowest such id, else 2**31 - 1) by this build, a read from the
         device.  With a phase id >= 0 it reads nothing: the count goes to ``step_new`` and a non-finite position's
         id and phase to ``nonfinite_id`` / ``nonfinite_phase``, for one read at the end of the step.  One kernel
-        launch either way (small scenes are bound by launches: a step builds the grid three times)."""
-        self._build(x, active, phase)
+        launch either way (small scenes are bound by launches: a step builds the grid three times).  ``reset``: first
+        clear the step's record, as ``reset_step`` does (the step's first build, one launch less)."""
+        self._build(x, active, phase, int(reset))
         if phase < 0:
             return self.n_newly_excluded[None]
         return None

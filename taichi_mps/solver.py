@@ -399,6 +399,18 @@ class MPSSolver:
     @ti.kernel
     def update(self, dt: float):
         """u^{n+1} = u* + dt acc,  x^{n+1} = x* + dt^2 acc."""
+        self._update_rows(dt)
+
+    @ti.kernel
+    def _finish(self, dt: float) -> ti.types.vector(9, ti.i32):
+        """Step 8, the step's maxima and its packed status in one launch (three before: on a 2-core CPU a launch
+        costs 65-85 us and Taichi's Python side as much again, docs/performance.md)."""
+        self._update_rows(dt)
+        self._max_speed_rows()
+        return self._pack_rows()
+
+    @ti.func
+    def _update_rows(self, dt):
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 a = self.state.acc[i]
@@ -421,12 +433,17 @@ class MPSSolver:
 
     @ti.kernel
     def _max_speed_kernel(self):
+        self._max_speed_rows()
+
+    @ti.func
+    def _max_speed_rows(self):
         """max |u| into ``_reduce``, max |u - u_tank| into ``_reduce_rel`` and max |a_p + g| (the pressure
         acceleration of step 7 and gravity) into ``_reduce_acc``, over the active fluid (0 if none), as f32 bits read
-        with the step's packed status."""
-        self._reduce[None] = 0
-        self._reduce_acc[None] = 0
-        self._reduce_rel[None] = 0
+        with the step's packed status.  Top-level loops."""
+        for t0 in range(1):
+            self._reduce[None] = 0
+            self._reduce_acc[None] = 0
+            self._reduce_rel[None] = 0
         for i in self.state.v:
             mine = 1
             if ti.static(self.state.has_owned):     # a halo copy: its owner counts it
@@ -477,8 +494,7 @@ class MPSSolver:
             pose = self.motion.pose(t1)
             self.frame.set(pose)
             self.move_tank(ti.Matrix(pose.R.tolist()), pose.center.tolist(), pose.d.tolist())
-        self.grid.reset_step()
-        self.grid.build(self.state.x, self.state.active, phase=0)                         # 1
+        self.grid.build(self.state.x, self.state.active, phase=0, reset=True)             # 1
         if c.sort_every and self.dist is None and self.step_count % c.sort_every == 0 and self.sort_fluid():
             self.grid.build(self.state.x, self.state.active, phase=0)
         if self.shifting is not None:        # 1c. particle shifting at x^n, on this grid (moves by << re)
@@ -499,9 +515,8 @@ class MPSSolver:
         tm.lap("ppe_solve")
         self.pressure_gradient()                                                          # 7
         tm.lap("pressure_gradient")
-        self.update(dt)                                                                   # 8
-        self._max_speed_kernel()
-        st = self._read_status()             # the one read of the step, besides the CG's residual checks
+        st = self._read_status(self._finish(dt))                                          # 8
+        # (the step's one read, besides the CG's residual checks: its status is the kernel's return value)
         tm.lap("update")
         if st["nonfinite_phase"] >= 0:
             self._raise_nonfinite(st["nonfinite_id"], self.PHASE_NAMES[st["nonfinite_phase"]])
@@ -552,6 +567,11 @@ class MPSSolver:
 
     @ti.kernel
     def _pack_status(self) -> ti.types.vector(9, ti.i32):
+        return self._pack_rows()
+
+    @ti.func
+    def _pack_rows(self):
+        """The status vector (``STATUS``), also left in ``_status``.  A top-level statement of the kernel."""
         self._status[0] = self.grid.step_new[None]
         self._status[1] = self.grid.nonfinite_phase[None]
         self._status[2] = self.grid.nonfinite_id[None]
@@ -565,10 +585,11 @@ class MPSSolver:
         # returned, not read with to_numpy: that is one more launch and a host array (0.5 ms a read on a 2-core CPU)
         return ti.Vector([self._status[k] for k in ti.static(range(9))], dt=ti.i32)
 
-    def _read_status(self) -> dict:
+    def _read_status(self, v=None) -> dict:
         """Everything the host needs of a step in one device read: excluded particles, a non-finite position, the
-        fullest PPE row, the unknown count and the max speed."""
-        v = self._pack_status()
+        fullest PPE row, the unknown count and the max speed (``v``: the packed status already read)."""
+        if v is None:
+            v = self._pack_status()
         out = {k: int(x) for k, x in zip(self.STATUS, v)}
         out["max_speed"], out["max_acc"], out["max_rel_speed"] = decode_max_host(*(int(b) for b in v[5:8]))
         return out
