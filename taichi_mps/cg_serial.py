@@ -16,10 +16,10 @@ import taichi as ti
 class SerialCG:
     def __init__(self, ppe):
         self.ppe = ppe
-        self.out = ti.field(ti.f64, shape=3)      # iterations, |r|^2, |b|^2
+        self.out = ti.field(ti.f64, shape=5)      # iterations, |r|^2, |b|^2, true |b - A p|^2, sum (A_ij p_j)^2
 
     @ti.kernel
-    def _solve(self, max_iter: ti.i32, tol2: ti.f64) -> ti.types.vector(3, ti.f64):
+    def _solve(self, max_iter: ti.i32, tol2: ti.f64) -> ti.types.vector(5, ti.f64):
         ti.loop_config(serialize=True)
         for _ in range(1):
             bb = ti.cast(0.0, ti.f64)
@@ -69,11 +69,20 @@ class SerialCG:
                     it += 1
                     if not (rr < 1e300):   # non-finite: stop, the caller reports it
                         break
+            rt = ti.cast(0.0, ti.f64)     # the true residual, in the same launch (PressureSolver.cg reads it)
+            aa = ti.cast(0.0, ti.f64)
+            for i in range(self.ppe.rows):
+                if self.ppe.unknown[i]:
+                    c = self.ppe._residual_row(i)
+                    rt += c[0] * c[0]
+                    aa += c[1]
             self.out[0] = it
             self.out[1] = rr
             self.out[2] = bb
+            self.out[3] = rt
+            self.out[4] = aa
         # returned, not read with to_numpy: that is one more launch and a host array (0.5 ms a read on a 2-core CPU)
-        return ti.Vector([self.out[0], self.out[1], self.out[2]], dt=ti.f64)
+        return ti.Vector([self.out[k] for k in ti.static(range(5))], dt=ti.f64)
 
     @ti.func
     def _apply_pc(self):
@@ -83,6 +92,7 @@ class SerialCG:
         return self.ppe.rz_new[None]
 
     def solve(self, tol: float, max_iter: int):
-        """(iterations, |r|^2, |b|^2) after solving A p = b in place in ``state.p``."""
+        """(iterations, |r|^2, |b|^2, (true |b - A p|^2, sum_ij (A_ij p_j)^2)) after solving A p = b in place in
+        ``state.p``: the last pair is what ``PressureSolver._true_residual`` returns, summed in one order."""
         o = self._solve(max_iter, tol * tol)
-        return int(o[0]), float(o[1]), float(o[2])
+        return int(o[0]), float(o[1]), float(o[2]), (float(o[3]), float(o[4]))

@@ -503,7 +503,10 @@ class PressureSolver:
                 return self._stats(0, 0.0, 0.0)
             if not math.isfinite(rr):
                 return self._stats(it, rr, bb, restarts)
-            rr_true, self._aa = self._true_residual()
+            if self.serial is not None:    # the serial CG's launch summed it already
+                rr_true, self._aa = self._serial_true
+            else:
+                rr_true, self._aa = self._true_residual()
             if self.dist is not None:
                 rr_true, self._aa = self.dist.comm.allreduce(np.array([rr_true, self._aa]))
             if (rr_true <= self.stop_tol(bb) ** 2 * bb or it >= self.max_iter or restarts >= self.MAX_RESTARTS
@@ -517,7 +520,8 @@ class PressureSolver:
         meets the stop tolerance (stop_tol) or max_iter.  Returns (iterations, recursive |r|^2, |b|^2); b = 0 gives
         p = 0."""
         if self.serial is not None:
-            return self.serial.solve(self.stop_tol(), max_iter)
+            it, rr, bb, self._serial_true = self.serial.solve(self.stop_tol(), max_iter)
+            return it, rr, bb
         bb, rr, fullest = self._cg_init()
         full = 1.0 if fullest > self.K else 0.0     # a row lost entries: regrow and assemble again (solve)
         if self.dist is not None:                 # every rank takes the same decision

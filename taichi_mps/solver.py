@@ -244,6 +244,10 @@ class MPSSolver:
     @ti.kernel
     def temporary_velocity(self, dt: float):
         """u* = u^n + dt a,  x* = x^n + dt u*."""
+        self._temporary_rows(dt)
+
+    @ti.func
+    def _temporary_rows(self, dt):
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 v = self.state.v[i] + dt * self.state.acc[i]
@@ -258,11 +262,17 @@ class MPSSolver:
         """Step 3: u*, x*, the grid at x*, then the collision pass, which moves particles again: the grid is rebuilt
         after it, so that steps 4-7 find every neighbour of the positions they use.  What the builds exclude is
         read at the end of the step (``grid.step_new``)."""
-        self.temporary_velocity(dt)
-        self.grid.build(self.state.x, self.state.active, phase=1)
-        if self.r_coll > 0:
-            self.collision(dt)
-            self.grid.build(self.state.x, self.state.active, phase=2)
+        self._predict(dt)
+
+    @ti.kernel
+    def _predict(self, dt: float):
+        """``predict`` in one launch (four before: on a 2-core CPU a launch costs 65-85 us and Taichi's Python side
+        as much again, docs/performance.md)."""
+        self._temporary_rows(dt)
+        self.grid.build_inline(self.state.x, self.state.active, 1, 0)
+        if ti.static(self.r_coll > 0):
+            self._collision_rows(dt)
+            self.grid.build_inline(self.state.x, self.state.active, 2, 0)
 
     # -- 3b. collision (Koshizuka et al. 1998) ------------------------------------------------------------------------
     @ti.func
@@ -284,6 +294,10 @@ class MPSSolver:
     def collision(self, dt: float):
         """Jacobi-parallel collision pass on u*: each fluid particle takes its share of every pair impulse, then
         moves by dt times its velocity change.  Disabled when numerics.collision_distance = 0."""
+        self._collision_rows(dt)
+
+    @ti.func
+    def _collision_rows(self, dt):
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 self.state.acc[i] = self.grid.for_each_neighbour(i, self.state.x, self._collision_term,
