@@ -6,8 +6,9 @@ meet the box [x - reach, x + reach], a row at a time: the cells are numbered wit
 particles are bucketed in cell order, so the cells of one row along that axis hold one contiguous run of
 ``cell_particles``.  With subdiv = 2 it visits 31 % (2-D) and 42 % (3-D) fewer candidates than the 3^D cells of
 the reach, with fewer cell bounds read (docs/performance.md).  The multigrid keeps cells of the reach as its
-first aggregates (``coarse_shape``, ``coarse_cell``).  The grid is sized to the scene's box.  A particle whose cell would fall outside the grid (it left the domain) or
-whose position is not finite is flagged inactive and counted, never written out of range.
+first aggregates (``coarse_shape``, ``coarse_cell``).  The grid is sized to the scene's box.  A particle whose
+cell would fall outside the grid (it left the domain) or whose position is not finite is flagged inactive and
+counted, never written out of range.
 
 Build (``build``) = count particles per cell, exclusive prefix sum -> ``cell_start``, scatter particle ids into
 ``cell_particles``.  Traversal (``for_each_neighbour``) loops over the rows of cells within the reach.
@@ -319,8 +320,8 @@ class NeighbourGrid:
     # -- traversal -------------------------------------------------------------------------------------------
     @ti.func
     def reduce_near_point(self, pt, x: ti.template(), task: ti.template(), init):
-        """Sum ``task(j, x_j - pt, r)`` over the particles j bucketed in the cells within the reach of the point ``pt`` (a
-        probe point, not a particle); the task makes the radius cut."""
+        """Sum ``task(j, x_j - pt, r)`` over the particles j bucketed in the cells within the reach of the point
+        ``pt`` (a probe point, not a particle); the task makes the radius cut."""
         return self._traverse(-1, pt, x, task, init, 0, True)
 
     @ti.func
