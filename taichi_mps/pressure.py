@@ -132,6 +132,7 @@ class PressureSolver:
         self.regrowths = 0
         self._place_matrix(self.K)
         self.max_row = ti.field(ti.i32, shape=())        # fullest row of the last assembly (needed slots)
+        self._fullest = None              # the same, returned by the serial path's assembly (fullest_row)
         self.n_unknown = ti.field(ti.i32, shape=())
         self.frame = frame                # the moving tank's frame (taichi_mps/tank.py), or None
         self.moving_tank = frame is not None
@@ -231,13 +232,28 @@ class PressureSolver:
     def assemble(self, dt: float, timer=None):
         tm = timer if timer is not None else PhaseTimer()     # disabled: marks nothing
         self.div.update()
-        self._assemble(dt, self.gamma_for(dt))
+        if self.serial is not None:
+            self._fullest = int(self._assemble_read(dt, self.gamma_for(dt)))
+        else:
+            self._assemble(dt, self.gamma_for(dt))
+            self._fullest = None          # in the field max_row, read when needed
         tm.part("ppe_assemble")
         self.pc.setup()
         tm.part("ppe_setup")
 
     @ti.kernel
     def _assemble(self, dt: float, gamma: float):
+        self._assemble_rows(dt, gamma)
+
+    @ti.kernel
+    def _assemble_read(self, dt: float, gamma: float) -> ti.i32:
+        """``_assemble``, returning the fullest row (the serial CPU path reads it at once: a return value instead of
+        one more launch to read the field; a GPU defers the read to the CG's first, so it does not wait here)."""
+        self._assemble_rows(dt, gamma)
+        return self.max_row[None]
+
+    @ti.func
+    def _assemble_rows(self, dt, gamma):
         """Source term b (eq. 8) and matrix rows of A for every unknown; zero everywhere else.  The Dirichlet values
         of surface particles (0, or the extrapolated surface pressure) must already be in ``state.p``."""
         self.max_row[None] = 0
@@ -673,11 +689,15 @@ class PressureSolver:
     def _fit(self, dt: float, timer):
         """Regrow the slots and assemble again until the fullest row fits (a rank whose rows fit keeps its
         assembly)."""
-        fullest = int(self.max_row[None])
+        fullest = self.fullest_row()
         while fullest > self.K:
             self.regrow_matrix(fullest)
             self.assemble(dt, timer)
-            fullest = int(self.max_row[None])
+            fullest = self.fullest_row()
+
+    def fullest_row(self) -> int:
+        """Entries of the fullest row of the last assembly (its return value on the serial path, else a read)."""
+        return self._fullest if self._fullest is not None else int(self.max_row[None])
 
     def overflow(self, fullest: int) -> NeighbourOverflow:
         return NeighbourOverflow(

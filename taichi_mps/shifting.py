@@ -45,7 +45,14 @@ class XuShifting:
         return out
 
     @ti.kernel
-    def _compute(self, alpha: float):
+    def _shift(self, alpha: float):
+        """Every shift from the positions before any moves, then the moves: two top-level loops, one launch."""
+        self._compute_rows(alpha)
+        for i in range(self.nf):
+            self.s.x[i] += self.dx[i]
+
+    @ti.func
+    def _compute_rows(self, alpha):
         for i in range(self.nf):
             d = ti.Vector.zero(self.s.real, self.s.dim)
             if self.s.kind[i] == FLUID and self.s.active[i] and self.s.surface[i] == 0:
@@ -69,16 +76,10 @@ class XuShifting:
                         d *= cap / n
             self.dx[i] = d
 
-    @ti.kernel
-    def _apply(self):
-        for i in range(self.nf):
-            self.s.x[i] += self.dx[i]
-
     def shift(self, alpha: float):
         """Shift the fluid by the distance scale ``alpha`` = max|u| dt; the grid must be that of the current x."""
         if alpha > 0:
-            self._compute(alpha)
-            self._apply()
+            self._shift(alpha)
 
 
 SHIFTINGS = {"xu": XuShifting}
