@@ -78,6 +78,20 @@ mesh_timing() {
 }
 
 case $part in
+s27t)  # (~3.5 min, the last of a session's device time) the CUDA test on this code, then bench at the paper's size
+       # with the GPU's default grid and with cells of half the radius (grid_subdivision = 2, the CPU's default)
+  w=/tmp/s27t; mkdir -p $w
+  pack() { cp "$out"/gpu-$part.txt $w/ 2>/dev/null; tar czf "$out/s27t.tgz" -C $w . ; }
+  timeout 100 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra tests/test_cuda.py 2>&1 | tail -3 \
+    | tee $w/test_cuda.txt
+  pack
+  for v in sub1 sub2; do
+    timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 --cg-iters 10 \
+      --set numerics.grid_subdivision=${v#sub} --out $w/bench-$v 2>&1 | grep -v "^\[Taichi\]" | tail -6 \
+      | tee $w/bench-$v.txt
+    pack
+  done
+  ;;
 s26|s26s|s26m)  # issue #16: where a whole run's step goes against bench's from rest, the adaptive residual checks,
       # f16 PPE weights, and small scenes on the card (item 4).  s26 (~7 min): the CUDA test; the paper's 3-D dam
       # break to t = 1.42 s with 1 ms probes (validate's run) under --profile, with the adaptive checks (the default)
