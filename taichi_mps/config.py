@@ -138,7 +138,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # storage of the PPE's off-diagonal weights: the solver's precision, or f16 (2 B a slot, -25 % memory)
         "matrix_precision": (("real", "f16"), "real", None),
         # the PPE matrix's layout: "slot" (slot-major: coalesced reads on a GPU), "row" (a row's entries adjacent:
-        # the CPU's caches); auto: row on the CPU, slot on a GPU (docs/performance.md)
+        # a CPU core's caches); auto: slot (row was no faster on the 2-core CPU beyond its noise, and its round-off
+        # moved a sloshing wall probe's mean by +0.5 %: docs/performance.md)
         "matrix_layout": (("auto", "slot", "row"), "auto", None),
     },
     "output": {

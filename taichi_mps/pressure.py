@@ -80,7 +80,8 @@ class PressureSolver:
         self.s, self.grid, self.ops = state, grid, ops
         # the matrix's layout: slot-major (a slot's entries of consecutive rows adjacent: a GPU's threads, one a
         # row, read them coalesced) or row-major (a row's entries adjacent: one core walks a row in one or two
-        # cache lines; on the CPU the serial CG took 25 % less in the best of two profiles, docs/performance.md)
+        # cache lines; the serial CG took 25 % less in the best of two CPU profiles, whole steps no less beyond the
+        # 2-core machine's noise: not the default, docs/performance.md)
         self.row_major = bool(row_major)
         # a multi-rank run (taichi_mps/parallel/rank.py): ``dist.comm`` reduces the dot products over the ranks and
         # ``dist.exchange_rows(field)`` refreshes the halo rows of a CG vector from their owners; state.owned masks

@@ -118,8 +118,7 @@ class MPSSolver:
                                   serial=serial_cg,
                                   matrix_precision=case.matrix_precision, deficit_cap=case.pnd_deficit_cap,
                                   block_partials=arch_is_gpu,
-                                  row_major=(case.matrix_layout == "row"
-                                             or (case.matrix_layout == "auto" and not arch_is_gpu)),
+                                  row_major=case.matrix_layout == "row",
                                   release_passes=case.release_passes if case.negative_pressure == "release" else 0,
                                   preconditioner=pc,
                                   preconditioner_options={"omega": case.mg_omega, "correction": case.mg_correction}
