@@ -193,7 +193,7 @@ def _series(path):
 def test_checkpoint_sigkill_resume_is_bit_identical(tmp_path):
     """CPU, f64, one thread: a run killed (SIGKILL) after a checkpoint and resumed gives the uninterrupted run's
     probe and step series bit for bit.  The fluid is renumbered every 10 steps, before and after the checkpoint."""
-    args = COARSE + ["--t-end", "0.3", "--precision", "f64", "--threads", "1", "--checkpoint-every", "25steps",
+    args = COARSE + ["--t-end", "0.5", "--precision", "f64", "--threads", "1", "--checkpoint-every", "25steps",
                      "--set", "numerics.sort_every=10", "--quiet"]
     full = tmp_path / "full"
     cli(*args, "--out", full)
@@ -203,7 +203,8 @@ def test_checkpoint_sigkill_resume_is_bit_identical(tmp_path):
     t0 = time.time()
     while not (part / "checkpoint.npz").exists() and p.poll() is None and time.time() - t0 < 200:
         time.sleep(0.02)
-    time.sleep(0.3)
+    # killed as soon as the first checkpoint is there (it is written whole, then renamed): with 0.3 s to spare and
+    # t_end 0.3 s, a run made faster (2026-12-22) had finished its summary by the time of the kill
     assert p.poll() is None, "the run finished before it could be killed"
     p.send_signal(signal.SIGKILL)
     p.wait()
