@@ -167,7 +167,7 @@ class NeighbourGrid:
 
     @ti.func
     def _build_rows(self, x: ti.template(), active: ti.template(), phase, reset):
-        if reset:                          # the step's first build starts the step's record (reset_step)
+        if reset:                          # the step's first build starts the step's record
             self.step_new[None] = 0
             self.nonfinite_phase[None] = -1
             self.nonfinite_id[None] = 2147483647
@@ -202,7 +202,7 @@ class NeighbourGrid:
         device.  With a phase id >= 0 it reads nothing: the count goes to ``step_new`` and a non-finite position's
         id and phase to ``nonfinite_id`` / ``nonfinite_phase``, for one read at the end of the step.  One kernel
         launch either way (small scenes are bound by launches: a step builds the grid three times).  ``reset``: first
-        clear the step's record, as ``reset_step`` does (the step's first build, one launch less)."""
+        clear the step's record (``step_new``, ``nonfinite_*``): the step's first build."""
         self._build(x, active, phase, int(reset))
         if phase < 0:
             return self.n_newly_excluded[None]
@@ -228,12 +228,6 @@ class NeighbourGrid:
             raise IndexError(f"rebucket: {len(cells)} cells for {self.N} particles, ids within -1..{self.ncell - 1}")
         self.particle_cell.from_numpy(cells)
         self._rebucket()
-
-    @ti.kernel
-    def reset_step(self):
-        self.step_new[None] = 0
-        self.nonfinite_phase[None] = -1
-        self.nonfinite_id[None] = 2147483647
 
     @ti.func
     def _note_row(self, phase):

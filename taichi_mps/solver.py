@@ -289,14 +289,11 @@ class MPSSolver:
                 dv = share * (1.0 + self.restitution) * rel * nrm
         return dv
 
-    @ti.kernel
-    def collision(self, dt: float):
-        """Jacobi-parallel collision pass on u*: each fluid particle takes its share of every pair impulse, then
-        moves by dt times its velocity change.  Disabled when numerics.collision_distance = 0."""
-        self._collision_rows(dt)
-
     @ti.func
     def _collision_rows(self, dt):
+        """Jacobi-parallel collision pass on u*: each fluid particle takes its share of every pair impulse, then
+        moves by dt times its velocity change (part of ``_predict``; none when numerics.collision_distance = 0).
+        Top-level loops."""
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 self.state.acc[i] = self.grid.for_each_neighbour(i, self.state.x, self._collision_term,
@@ -410,11 +407,6 @@ class MPSSolver:
 
     # -- 8. update ----------------------------------------------------------------------------------------------------
     @ti.kernel
-    def update(self, dt: float):
-        """u^{n+1} = u* + dt acc,  x^{n+1} = x* + dt^2 acc."""
-        self._update_rows(dt)
-
-    @ti.kernel
     def _finish(self, dt: float) -> ti.types.vector(9, ti.i32):
         """Step 8, the step's maxima and its packed status in one launch (three before: on a 2-core CPU a launch
         costs 65-85 us and Taichi's Python side as much again, docs/performance.md)."""
@@ -424,6 +416,7 @@ class MPSSolver:
 
     @ti.func
     def _update_rows(self, dt):
+        """u^{n+1} = u* + dt acc,  x^{n+1} = x* + dt^2 acc."""
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
                 a = self.state.acc[i]
@@ -578,13 +571,10 @@ class MPSSolver:
     STATUS = ("step_new", "nonfinite_phase", "nonfinite_id", "max_row", "n_unknown", "max_speed_bits", "max_acc_bits",
               "max_rel_bits", "pc_short")
 
-    @ti.kernel
-    def _pack_status(self) -> ti.types.vector(9, ti.i32):
-        return self._pack_rows()
-
     @ti.func
     def _pack_rows(self):
-        """The status vector (``STATUS``), also left in ``_status``.  A top-level statement of the kernel."""
+        """The status vector (``STATUS``), also left in ``_status``, that ``_finish`` returns.  Top-level
+        statements."""
         self._status[0] = self.grid.step_new[None]
         self._status[1] = self.grid.nonfinite_phase[None]
         self._status[2] = self.grid.nonfinite_id[None]
@@ -598,11 +588,9 @@ class MPSSolver:
         # returned, not read with to_numpy: that is one more launch and a host array (0.5 ms a read on a 2-core CPU)
         return ti.Vector([self._status[k] for k in ti.static(range(9))], dt=ti.i32)
 
-    def _read_status(self, v=None) -> dict:
-        """Everything the host needs of a step in one device read: excluded particles, a non-finite position, the
-        fullest PPE row, the unknown count and the max speed (``v``: the packed status already read)."""
-        if v is None:
-            v = self._pack_status()
+    def _read_status(self, v) -> dict:
+        """Everything the host needs of a step, from the one device read of its packed status ``v`` (``_finish``):
+        excluded particles, a non-finite position, the fullest PPE row, the unknown count and the max speed."""
         out = {k: int(x) for k, x in zip(self.STATUS, v)}
         out["max_speed"], out["max_acc"], out["max_rel_speed"] = decode_max_host(*(int(b) for b in v[5:8]))
         return out
