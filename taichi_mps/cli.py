@@ -150,11 +150,10 @@ def main(argv=None) -> int:
         # everything that can refuse the run before Taichi starts: an early exit with its runtime just started
         # once ended in SIGSEGV after the error line (the fast tier, under two pytest workers)
         _check_memory(case)
-        made = None
-        if args.resume is None:
-            made = _root_decides(comm, lambda: _first_missing(args.out if args.out is not None
-                                                              else OUTPUT_ROOT / case.name))
-            run_dir = _root_decides(comm, lambda: _resolve_run_dir(args, case))
+        if args.resume is None:      # (what did not exist before the folder is prepared, then the folder)
+            made, run_dir = _root_decides(comm, lambda: (
+                _first_missing(args.out if args.out is not None else OUTPUT_ROOT / case.name),
+                _resolve_run_dir(args, case)))
         try:
             arch = init_taichi(args.arch, case.precision, debug=args.debug, cpu_threads=threads)
         except ArchError as e:

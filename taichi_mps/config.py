@@ -138,9 +138,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # storage of the PPE's off-diagonal weights: the solver's precision, or f16 (2 B a slot, -25 % memory)
         "matrix_precision": (("real", "f16"), "real", None),
         # the PPE matrix's layout: "slot" (slot-major: coalesced reads on a GPU), "row" (a row's entries adjacent:
-        # a CPU core's caches); auto: slot (row was no faster on the 2-core CPU beyond its noise, and its round-off
-        # moved a sloshing wall probe's mean by +0.5 %: docs/performance.md)
-        "matrix_layout": (("auto", "slot", "row"), "auto", None),
+        # a CPU core's caches; no faster on the 2-core CPU beyond its noise, and its round-off moved a sloshing wall
+        # probe's mean by +0.5 %: docs/performance.md)
+        "matrix_layout": (("slot", "row"), "slot", None),
     },
     "output": {
         "probe_interval": ("float", 0.005, _POS),  # s of simulated time between probe samples
@@ -684,7 +684,8 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     if nu["neighbour_capacity"] < 1.1:
         raise CaseError("numerics.neighbour_capacity: must be >= 1.1 (slots per lattice neighbour)")
     if not 0 <= nu["grid_subdivision"] <= 4:
-        raise CaseError(f"numerics.grid_subdivision: {nu['grid_subdivision']} cells per effective radius; use 1 to 4, or 0 (auto)")
+        raise CaseError(f"numerics.grid_subdivision: {nu['grid_subdivision']} cells per effective radius; "
+                        "use 1 to 4, or 0 (auto)")
 
     probes_raw = merged.get("probes", [])
     if not isinstance(probes_raw, list):

@@ -62,7 +62,7 @@ class NormalDivergence(LatticeDivergence):
         self.n_solid = state.N - self.nf
         self.nrm = ti.Vector.field(state.dim, state.real, shape=max(self.n_solid, 1))
         self._dmin = ti.field(state.real, shape=max(self.n_solid, 1))   # a ghost's distance to its nearest wall
-        self.h = grid.reach                  # the cell size: the reach of one neighbour traversal
+        self.h = grid.reach                  # the reach of one neighbour traversal
         self.rotates = bool(rotates)
         self.ready = False
         self.has_staircase = staircase is not None and bool(np.any(staircase))
