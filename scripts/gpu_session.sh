@@ -100,6 +100,76 @@ bench3d_turns() {
 }
 
 case $part in
+s43)  # (~3 min) issue #15: s41/s42's blow-up of "C" at the paper's size on the card, three watched runs to t = 0.2 s
+      # (scripts/blowup_watch.py: the fastest fluid particles every step from t = 0.09 s, with their nearest particle)
+  w=/tmp/s43; mkdir -p $w
+  for k in 1 2 3; do
+    timeout 50 python3 scripts/blowup_watch.py cuda 0.01 0.09 numerics.max_courant=5 2>&1 | grep -v "^\[Taichi\]" | tail -60 > $w/watch-$k.txt
+    tail -3 $w/watch-$k.txt | cut -c1-200; pack
+  done
+  ;;
+s42)  # (~8 min) issue #15, after s41's "C" (eq. 4 + Xu shifting + p = 0 on the surface) blew up on the card at step
+      # 114 while the CPU ran it past t = 0.125 s: first the fastest particles up to the blow-up on the card
+      # (scripts/blowup_watch.py), then C with f32 PPE weights (the CPU's; f16 is the card's default) on the paper's
+      # dam break with the wall sensors; if that holds, C with f32 weights on 3-D still water, the spinning cylinder
+      # and the LNG tank (validate), and the 3-D rolling tank in the time left; files in one tarball
+  w=/tmp/s42; mkdir -p $w
+  timeout 60 python3 scripts/blowup_watch.py cuda 0.01 0.085 2>&1 | grep -v "^\[Taichi\]" | tail -45 > $w/watch-f16.txt
+  tail -8 $w/watch-f16.txt; pack
+  C="--set numerics.gradient=sum --set numerics.shifting=xu --set numerics.surface_pressure=zero --set numerics.matrix_precision=real"
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  d=/tmp/runs/sensors-0.01-C32
+  timeout 150 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-C32.txt
+  mkdir -p $w/sensors-0.01-C32; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-C32/ 2>/dev/null
+  pack
+  if grep -q "status: ok" $w/run-sensors-0.01-C32.txt; then
+    timeout 45 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
+      --out $w/hydrostatic3d-C32 --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-C32.txt
+    rm -f $w/hydrostatic3d-C32/steps.h5; pack
+    timeout 170 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $C \
+      --out $w/val-C32 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-C32.txt
+    find $w/val-C32 -name steps.h5 -delete; pack
+    left=$((570 - SECONDS))
+    if [ $left -gt 100 ]; then
+      timeout $left python3 -m taichi_mps validate --tier full --arch cuda --only rolling-tank-3d $C \
+        --out $w/val-C32-rolling 2>&1 | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-C32-rolling.txt
+      find $w/val-C32-rolling -name steps.h5 -delete; pack
+    fi
+  fi
+  ;;
+s41)  # (~8 min) issue #15: the 2-D default's models in 3-D (eq. 4 gradient, Xu shifting, p = 0 on the surface: "C")
+      # on the paper's 3-D dam break at l0 = 0.01 m with the wall sensors, 3-D still water, the mesh and turning-tank
+      # checks (validate: spinning cylinder, LNG tank), then today's default dam break on the same card, then the
+      # 3-D rolling tank with C in the time left; files in one tarball
+  w=/tmp/s41; mkdir -p $w
+  C="--set numerics.gradient=sum --set numerics.shifting=xu --set numerics.surface_pressure=zero"
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  d=/tmp/runs/sensors-0.01-C
+  timeout 150 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-C.txt
+  mkdir -p $w/sensors-0.01-C; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-C/ 2>/dev/null
+  pack
+  timeout 45 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
+    --out $w/hydrostatic3d-C --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-C.txt
+  rm -f $w/hydrostatic3d-C/steps.h5; pack
+  if grep -q "status: ok" $w/run-sensors-0.01-C.txt; then
+    timeout 170 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $C \
+      --out $w/val-C 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-C.txt
+    find $w/val-C -name steps.h5 -delete; pack
+  fi
+  d=/tmp/runs/sensors-0.01-default
+  timeout 120 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-default.txt
+  mkdir -p $w/sensors-0.01-default; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-default/ 2>/dev/null
+  pack
+  left=$((560 - SECONDS))
+  if grep -q "status: ok" $w/run-sensors-0.01-C.txt && [ $left -gt 120 ]; then
+    timeout $left python3 -m taichi_mps validate --tier full --arch cuda --only rolling-tank-3d $C \
+      --out $w/val-C-rolling 2>&1 | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-C-rolling.txt
+    find $w/val-C-rolling -name steps.h5 -delete; pack
+  fi
+  ;;
 s40)  # (~3 min) s39's bench pairs again after the residual's fold was made conditional (it ran every iteration in the
       # one-launch CG iteration), and the 2-D small scene with today's code. Run once (H100, 0d52e5e): a fold loop
       # whose bound is a kernel argument times the chunks made an iteration 5x slower on the card; reverted

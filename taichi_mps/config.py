@@ -97,7 +97,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "release_passes": ("int", 3, _NONNEG),
         # pressure-gradient model: sum = the paper's eq. 4, pmin = Koshizuka's p^ form; auto = sum in 2-D, pmin in 3-D
         "gradient": (("auto", "pmin", "sum"), "auto", None),
-        # Dirichlet value on surface particles; auto = zero in 2-D, extrapolated in 3-D (docs/method.md)
+        # Dirichlet value on surface particles; auto = zero in 2-D, extrapolated in 3-D with the p^ gradient, zero
+        # with eq. 4's (docs/method.md)
         "surface_pressure": (("auto", "zero", "extrapolated"), "auto", None),
         # particle shifting: none, or xu (Xu, Stansby & Laurence 2009) with its coefficient C (taichi_mps/shifting.py)
         "shifting": (("auto", "none", "xu"), "auto", None),   # auto = xu in 2-D, none in 3-D (docs/study.md)
@@ -216,8 +217,11 @@ AUTO_RE = {2: 3.1, 3: 2.1}  # default effective radii / l0 by dimension
 # tolerance accepted (a relative residual below a few unit round-offs of the precision cannot be reached)
 AUTO_CG_TOL = {"f32": 1.0e-5, "f64": 1.0e-6}
 MIN_CG_TOL = {"f32": 1.0e-7, "f64": 1.0e-14}
-# default surface pressure by dimension: measured, 2-D still water and sloshing probes read high by about rho g l0/2
-# with the extrapolation and within 3-5 % with p = 0; in 3-D the extrapolation removes a -6 % deficit (docs/method.md)
+# default surface pressure by dimension, for the p^ gradient: measured, 2-D still water and sloshing probes read high
+# by about rho g l0/2 with the extrapolation and within 3-5 % with p = 0; in 3-D the extrapolation removes a -6 %
+# deficit (docs/method.md).  With eq. 4's gradient it is p = 0 in 3-D too: its pair sum p_i + p_j pushes a surface
+# particle of p_i > 0 out of the water, and the 3-D dam break's volume grew by 4.6 % (0.8 % with p = 0; l0 = 0.04 m,
+# docs/study.md, "eq. 4 in 3-D")
 AUTO_SURFACE_PRESSURE = {2: "zero", 3: "extrapolated"}
 # default gradient and shifting by dimension, measured (docs/study.md): in 2-D (radius 3.1 l0) eq. 4 with shifting
 # passes every validation check and brings the low wall pressures of the dam break to the SPH references'; in 3-D
@@ -655,10 +659,10 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     auto_re = AUTO_RE[dim]
     nu["re_pnd"] = nu["re_pnd"] or auto_re
     nu["re_lap"] = nu["re_lap"] or auto_re
-    if nu["surface_pressure"] == "auto":
-        nu["surface_pressure"] = AUTO_SURFACE_PRESSURE[dim]
     if nu["gradient"] == "auto":
         nu["gradient"] = AUTO_GRADIENT[dim]
+    if nu["surface_pressure"] == "auto":      # p = 0 with eq. 4's gradient in either dimension (AUTO_SURFACE_PRESSURE)
+        nu["surface_pressure"] = "zero" if nu["gradient"] == "sum" else AUTO_SURFACE_PRESSURE[dim]
     if nu["shifting"] == "auto":
         nu["shifting"] = AUTO_SHIFTING[dim]
     nu["courant"] = nu["courant"] or AUTO_COURANT[dim]

@@ -82,3 +82,18 @@ def test_list():
     assert r.returncode == 0
     for name in ("hydrostatic", "martin_moyce", "dambreak"):
         assert name in r.stdout
+
+
+def test_auto_surface_pressure_follows_the_gradient():
+    """``surface_pressure = "auto"``: p = 0 in 2-D, extrapolated with the p^ gradient in 3-D, and p = 0 with eq. 4's
+    gradient in 3-D (its pair sum pushes a surface particle of p > 0 outward: the 3-D dam break at l0 = 0.04 m grew by
+    4.6 % with the extrapolation, 0.8 % with p = 0, docs/study.md).  Catches the auto value resolved before the
+    gradient (then "sum" in 3-D would keep the extrapolation) or a key the user set being overridden."""
+    from taichi_mps.config import load_case as _load
+    assert _load("dambreak", dim=2).surface_pressure == "zero"
+    assert _load("dambreak", dim=3).gradient == "pmin"
+    assert _load("dambreak", dim=3).surface_pressure == "extrapolated"
+    assert _load("dambreak", dim=3, overrides=["numerics.gradient=sum"]).surface_pressure == "zero"
+    assert _load("dambreak", dim=3, overrides=["numerics.gradient=sum",
+                                               "numerics.surface_pressure=extrapolated"]).surface_pressure == "extrapolated"
+    assert _load("dambreak", dim=2, overrides=["numerics.gradient=pmin"]).surface_pressure == "zero"
