@@ -3,9 +3,10 @@
 
     python scripts/blowup_watch.py ARCH L0 T_WATCH [numerics.KEY=VALUE ...]
 
-Every 20 steps, and every step from T_WATCH on: the step, dt, CG iterations, the largest fluid speed; then the four
-fastest fluid particles (position, velocity, pressure, n*/n0, surface flag; the nearest particle, its kind
-(0 fluid, 1 wall, 2 ghost), distance and pressure).  Stops at t = 0.2 s or at 50 m/s."""
+Every step: dt, CG iterations, the largest fluid speed and the largest fluid pressure (in the column's rho g H)
+with its place; from T_WATCH on also the four fastest fluid particles (position, velocity, pressure, n*/n0, surface flag; the nearest particle, its kind
+(0 fluid, 1 wall, 2 ghost), distance and pressure).  Stops at t = 0.2 s (or $BLOWUP_T_END) or at 50 m/s; $BLOWUP_CASE names another case than the dam break."""
+import os
 import sys
 
 import numpy as np
@@ -17,18 +18,23 @@ ov = {"numerics.l0": l0, "numerics.t_end": 0.2, "numerics.gradient": "sum", "num
       "numerics.surface_pressure": "zero"}
 ov = [f"{k}={v}" for k, v in ov.items()] + extra      # KEY=VALUE strings, as the CLI's --set
 tm.init(arch, "f32")
-case = tm.load_case("dambreak", dim=3, overrides=ov)
+case = tm.load_case(os.environ.get("BLOWUP_CASE", "dambreak"), dim=3, overrides=ov)
+rgh = case.density * case.gravity * 0.6        # the column's rho g H
 with tm.Simulation(case) as sim:
     s = sim.solver.state
     n = 0
-    while sim.t < 0.2:
+    while sim.t < float(os.environ.get("BLOWUP_T_END", 0.2)):
         info = sim.step(); n += 1
-        if sim.t >= t_watch or n % 20 == 0:
-            v = s.v.to_numpy(); sp = np.linalg.norm(v, axis=1); kind = s.kind.to_numpy()
+        if n >= 1:      # every step
+            v = s.v.to_numpy(); sp = np.linalg.norm(v, axis=1); kind = s.kind.to_numpy(); p = s.p.to_numpy()
+            x = s.x.to_numpy()
             sp[kind != 0] = 0
             top = np.argsort(sp)[-4:][::-1]
-            x = s.x.to_numpy(); p = s.p.to_numpy(); nn = s.n.to_numpy(); sf = s.surface.to_numpy()
-            print(f"step {n} t {sim.t:.4f} dt {info.dt:.2e} cg {info.cg.iterations} umax {sp.max():.2f}", flush=True)
+            nn = s.n.to_numpy(); sf = s.surface.to_numpy()
+            pf = np.where(kind == 0, p, -np.inf)
+            k = int(np.argmax(pf))
+            print(f"step {n} t {sim.t:.4f} dt {info.dt:.2e} cg {info.cg.iterations} umax {sp.max():.2f} "
+                  f"pmax {pf[k] / rgh:.2f} rho g H at {np.round(x[k], 3)}", flush=True)
             if sim.t >= t_watch:
                 for i in top:
                     d = np.linalg.norm(x - x[i], axis=1)
