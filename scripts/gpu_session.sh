@@ -100,42 +100,43 @@ bench3d_turns() {
 }
 
 case $part in
-s44)  # (~9 min) issue #15: "C" with re_pnd = 2.6 ("C26": the gradient, divergence and PND over 2.6 l0, the Laplacian
-      # still 2.1), which held the narrow-tank reproduction of s41-s43's blow-up on the CPU: two watched runs to
-      # t = 0.25 s, the paper's dam break with the wall sensors to 1.4 s, 3-D still water, validate's spinning cylinder
-      # and LNG tank, the bench of today's default and C26 on the same card, the 3-D rolling tank in the time left
-  w=/tmp/s44; mkdir -p $w
+s45)  # (~9 min) issue #15: gradient = "sum_pmin" (eq. 4's pair sum measured from p^_i) with Xu shifting and p = 0 on
+      # the surface ("SP"), which held the narrow-tank reproduction of s41-s43's blow-up on the CPU to t = 0.34 s: two
+      # watched runs to t = 0.25 s, the paper's dam break with the wall sensors to 1.4 s, 3-D still water, validate's
+      # spinning cylinder and LNG tank, the bench of today's default and SP on the same card, the 3-D rolling tank in
+      # the time left
+  w=/tmp/s45; mkdir -p $w
   for k in 1 2; do
-    BLOWUP_T_END=0.25 timeout 60 python3 scripts/blowup_watch.py cuda 0.01 0.5 numerics.re_pnd=2.6 2>&1 \
-      | grep "^step" | cut -c1-120 > $w/watch-C26-$k.txt
-    tail -2 $w/watch-C26-$k.txt; pack
+    BLOWUP_T_END=0.25 timeout 60 python3 scripts/blowup_watch.py cuda 0.01 0.5 numerics.gradient=sum_pmin 2>&1 \
+      | grep "^step" | cut -c1-120 > $w/watch-SP-$k.txt
+    tail -2 $w/watch-SP-$k.txt; pack
   done
-  C="--set numerics.gradient=sum --set numerics.shifting=xu --set numerics.surface_pressure=zero --set numerics.re_pnd=2.6"
+  C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  d=/tmp/runs/sensors-0.01-C26
-  timeout 200 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-C26.txt
-  mkdir -p $w/sensors-0.01-C26; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-C26/ 2>/dev/null
+  d=/tmp/runs/sensors-0.01-SP
+  timeout 170 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-SP.txt
+  mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
   pack
   timeout 50 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
-    --out $w/hydrostatic3d-C26 --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-C26.txt
-  rm -f $w/hydrostatic3d-C26/steps.h5; pack
-  if grep -q "status: ok" $w/run-sensors-0.01-C26.txt; then
+    --out $w/hydrostatic3d-SP --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-SP.txt
+  rm -f $w/hydrostatic3d-SP/steps.h5; pack
+  if grep -q "status: ok" $w/run-sensors-0.01-SP.txt; then
     timeout 150 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $C \
-      --out $w/val-C26 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-C26.txt
-    find $w/val-C26 -name steps.h5 -delete; pack
+      --out $w/val-SP 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-SP.txt
+    find $w/val-SP -name steps.h5 -delete; pack
   fi
-  for b in default C26; do
-    set=""; [ $b = C26 ] && set="$C"
+  for b in default SP; do
+    set=""; [ $b = SP ] && set="$C"
     timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 $set \
       --out $w/bench3d-$b 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee $w/bench3d-$b.txt
     pack
   done
   left=$((565 - SECONDS))
-  if grep -q "status: ok" $w/run-sensors-0.01-C26.txt && [ $left -gt 90 ]; then
+  if grep -q "status: ok" $w/run-sensors-0.01-SP.txt && [ $left -gt 90 ]; then
     timeout $left python3 -m taichi_mps validate --tier full --arch cuda --only rolling-tank-3d $C \
-      --out $w/val-C26-rolling 2>&1 | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-C26-rolling.txt
-    find $w/val-C26-rolling -name steps.h5 -delete; pack
+      --out $w/val-SP-rolling 2>&1 | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-SP-rolling.txt
+    find $w/val-SP-rolling -name steps.h5 -delete; pack
   fi
   ;;
 s43)  # (~3 min) issue #15: s41/s42's blow-up of "C" at the paper's size on the card, three watched runs to t = 0.2 s

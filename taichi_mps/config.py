@@ -95,8 +95,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # its particle a p = 0 Dirichlet row and solves again, up to release_passes times (water holds no tension)
         "negative_pressure": (("clamp", "release"), "clamp", None),
         "release_passes": ("int", 3, _NONNEG),
-        # pressure-gradient model: sum = the paper's eq. 4, pmin = Koshizuka's p^ form; auto = sum in 2-D, pmin in 3-D
-        "gradient": (("auto", "pmin", "sum"), "auto", None),
+        # pressure-gradient model: sum = the paper's eq. 4, pmin = Koshizuka's p^ form, sum_pmin = eq. 4's pair sum
+        # measured from p^_i (operators.Operators.grad_p); auto = sum in 2-D, pmin in 3-D
+        "gradient": (("auto", "pmin", "sum", "sum_pmin"), "auto", None),
         # Dirichlet value on surface particles; auto = zero in 2-D, extrapolated in 3-D with the p^ gradient, zero
         # with eq. 4's (docs/method.md)
         "surface_pressure": (("auto", "zero", "extrapolated"), "auto", None),
@@ -223,6 +224,7 @@ MIN_CG_TOL = {"f32": 1.0e-7, "f64": 1.0e-14}
 # particle of p_i > 0 out of the water, and the 3-D dam break's volume grew by 4.6 % (0.8 % with p = 0; l0 = 0.04 m,
 # docs/study.md, "eq. 4 in 3-D")
 AUTO_SURFACE_PRESSURE = {2: "zero", 3: "extrapolated"}
+PAIR_SUM_GRADIENTS = ("sum", "sum_pmin")    # gradients with eq. 4's pair sum p_i + p_j: p = 0 on the surface
 # default gradient and shifting by dimension, measured (docs/study.md): in 2-D (radius 3.1 l0) eq. 4 with shifting
 # passes every validation check and brings the low wall pressures of the dam break to the SPH references'; in 3-D
 # (radius 2.1 l0, 32 neighbours) the same pair grows the dam break's volume by 3.6-5 % (0.37 % without), so 3-D
@@ -662,7 +664,7 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     if nu["gradient"] == "auto":
         nu["gradient"] = AUTO_GRADIENT[dim]
     if nu["surface_pressure"] == "auto":      # p = 0 with eq. 4's gradient in either dimension (AUTO_SURFACE_PRESSURE)
-        nu["surface_pressure"] = "zero" if nu["gradient"] == "sum" else AUTO_SURFACE_PRESSURE[dim]
+        nu["surface_pressure"] = "zero" if nu["gradient"] in PAIR_SUM_GRADIENTS else AUTO_SURFACE_PRESSURE[dim]
     if nu["shifting"] == "auto":
         nu["shifting"] = AUTO_SHIFTING[dim]
     nu["courant"] = nu["courant"] or AUTO_COURANT[dim]

@@ -117,6 +117,11 @@ class Operators:
         et al. 1998, the paper's ref. [7]): always repulsive, and its forces scale with pressure differences rather
         than absolute pressure, which keeps a deep still-water lattice stable (see docs/method.md).  One traversal:
         the sum is A - p^_i B (``grad_pmin_fold``), so p^_i needs no pass (and no field) of its own.
+        ``gradient = "sum_pmin"``: eq. 4's pair sum measured from p^_i instead of the step's lowest pressure,
+        sum_j (p_i + p_j - 2 p^_i) x_ij / r^2 W = the p^ form plus (p_i - p^_i) B.  Where p^_i = 0 (at the free
+        surface) it is eq. 4 itself; in deep water its extra push scales with the pressure differences around i
+        (about rho g re), not with the absolute pressure rho g depth, whose lattice stiffness made eq. 4 unstable in
+        3-D at 2.1 l0 (docs/study.md, "Eq. 4 in 3-D at the paper's size").  Same traversal as the p^ form.
         Pressures are clamped at 0 when ``clamp_negative_pressure``."""
         D = ti.static(self.dim)
         out = ti.Vector.zero(self.s.real, D)
@@ -126,8 +131,11 @@ class Operators:
             init = ti.Vector.zero(self.s.real, 2 * D + 1)
             init[2 * D] = self.acting_pressure(i)
             acc = grid.fold_neighbours(i, self.s.x, self.grad_pmin_fold, init)
+            c = acc[2 * D]                             # pmin: sum_j (p_j - p^_i) v_ij = A - p^_i B
+            if ti.static(self.gradient == "sum_pmin"):  # sum_j (p_i + p_j - 2 p^_i) v_ij = A - (2 p^_i - p_i) B
+                c = 2.0 * acc[2 * D] - self.acting_pressure(i)
             for a in ti.static(range(D)):
-                out[a] = acc[a] - acc[2 * D] * acc[D + a]
+                out[a] = acc[a] - c * acc[D + a]
         return out
 
     @ti.func

@@ -58,7 +58,7 @@ def interior(s, margin):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("gradient", ["pmin", "sum"])
+@pytest.mark.parametrize("gradient", ["pmin", "sum", "sum_pmin"])
 def test_gradient_of_linear_field_exact(ti64, dim, gradient):
     s = MPSSolver(block_case(dim, gradient=gradient, clamp_negative_pressure=False, re_lap=2.1))
     s.grid.build(s.state.x, s.state.active)
@@ -73,12 +73,12 @@ def test_gradient_of_linear_field_exact(ti64, dim, gradient):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("gradient", ["pmin", "sum"])
+@pytest.mark.parametrize("gradient", ["pmin", "sum", "sum_pmin"])
 def test_gradient_on_a_jittered_lattice_equals_the_pair_sum(ti64, dim, gradient):
     """The gradient of step 7 against its definition summed pair by pair in numpy, on a jittered lattice (so
     sum_j x_ij W / r^2 is not 0 and p^_i matters) with pressures of both signs (so the clamp matters), a few
     particles pushed onto a neighbour (r below the cut r_min) and the top rows a free surface (one-sided sums).
-    The p^ form is summed in one pass as A - p^_i B: a wrong minimum (its set, its start at p_i, the clamp), the
+    The p^ forms are summed in one pass as A - c B: a wrong minimum (its set, its start at p_i, the clamp), the
     pair cut at r_min or the sign of either part would show here; on a perfect lattice interior B = 0 and the
     exact-gradient test above cannot see p^_i at all."""
     s = MPSSolver(block_case(dim, l0=0.1, gradient=gradient))
@@ -104,9 +104,11 @@ def test_gradient_on_a_jittered_lattice_equals_the_pair_sum(ti64, dim, gradient)
         w = np.where(near, re / (0.85 * r + 0.15 * re) - 1.0, 0.0)     # eq. (3)
         pair = near & (w > 0) & (r > rmin)
         v = d[pair] * (w[pair] / r[pair] ** 2)[:, None]
+        phat = min(pa[i], pa[near].min()) if near.any() else pa[i]
         if gradient == "pmin":
-            phat = min(pa[i], pa[near].min()) if near.any() else pa[i]
             want = ((pa[pair] - phat)[:, None] * v).sum(axis=0)
+        elif gradient == "sum_pmin":
+            want = ((pa[pair] + pa[i] - 2.0 * phat)[:, None] * v).sum(axis=0)
         else:
             want = ((pa[pair] + pa[i])[:, None] * v).sum(axis=0)
         want *= s.ops.c_grad
