@@ -101,16 +101,11 @@ bench3d_turns() {
 
 case $part in
 s45)  # (~9 min) issue #15: gradient = "sum_pmin" (eq. 4's pair sum measured from p^_i) with Xu shifting and p = 0 on
-      # the surface ("SP"), which held the narrow-tank reproduction of s41-s43's blow-up on the CPU to t = 0.34 s: two
-      # watched runs to t = 0.25 s, the paper's dam break with the wall sensors to 1.4 s, 3-D still water, validate's
-      # spinning cylinder and LNG tank, the bench of today's default and SP on the same card, the 3-D rolling tank in
-      # the time left
+      # the surface ("SP"), which held the narrow-tank reproduction of s41-s43's blow-up on the CPU to t = 0.35 s: the
+      # paper's dam break with the wall sensors to 1.4 s, a watched run to t = 0.25 s, 3-D still water, the bench of
+      # today's default and SP on the same card, validate's spinning cylinder and LNG tank, the 3-D rolling tank in
+      # the time left (most important first: the device time left may cut the part short)
   w=/tmp/s45; mkdir -p $w
-  for k in 1 2; do
-    BLOWUP_T_END=0.25 timeout 60 python3 scripts/blowup_watch.py cuda 0.01 0.5 numerics.gradient=sum_pmin 2>&1 \
-      | grep "^step" | cut -c1-120 > $w/watch-SP-$k.txt
-    tail -2 $w/watch-SP-$k.txt; pack
-  done
   C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
   d=/tmp/runs/sensors-0.01-SP
@@ -118,20 +113,23 @@ s45)  # (~9 min) issue #15: gradient = "sum_pmin" (eq. 4's pair sum measured fro
     --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-SP.txt
   mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
   pack
+  BLOWUP_T_END=0.25 timeout 60 python3 scripts/blowup_watch.py cuda 0.01 0.5 numerics.gradient=sum_pmin 2>&1 \
+    | grep "^step" | cut -c1-120 > $w/watch-SP.txt
+  tail -2 $w/watch-SP.txt; pack
   timeout 50 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
     --out $w/hydrostatic3d-SP --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-SP.txt
   rm -f $w/hydrostatic3d-SP/steps.h5; pack
-  if grep -q "status: ok" $w/run-sensors-0.01-SP.txt; then
-    timeout 150 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $C \
-      --out $w/val-SP 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-SP.txt
-    find $w/val-SP -name steps.h5 -delete; pack
-  fi
   for b in default SP; do
     set=""; [ $b = SP ] && set="$C"
     timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 $set \
       --out $w/bench3d-$b 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee $w/bench3d-$b.txt
     pack
   done
+  if grep -q "status: ok" $w/run-sensors-0.01-SP.txt; then
+    timeout 150 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $C \
+      --out $w/val-SP 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-SP.txt
+    find $w/val-SP -name steps.h5 -delete; pack
+  fi
   left=$((565 - SECONDS))
   if grep -q "status: ok" $w/run-sensors-0.01-SP.txt && [ $left -gt 90 ]; then
     timeout $left python3 -m taichi_mps validate --tier full --arch cuda --only rolling-tank-3d $C \
