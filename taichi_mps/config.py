@@ -96,7 +96,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "negative_pressure": (("clamp", "release"), "clamp", None),
         "release_passes": ("int", 3, _NONNEG),
         # pressure-gradient model: sum = the paper's eq. 4, pmin = Koshizuka's p^ form, sum_pmin = eq. 4's pair sum
-        # measured from p^_i (operators.Operators.grad_p); auto = sum in 2-D, pmin in 3-D
+        # measured from p^_i (taichi_mps/gradient.py); auto = sum in 2-D, pmin in 3-D
         "gradient": (("auto", "pmin", "sum", "sum_pmin"), "auto", None),
         # Dirichlet value on surface particles; auto = zero in 2-D, extrapolated in 3-D with the p^ gradient, zero
         # with eq. 4's (docs/method.md)

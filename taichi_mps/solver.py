@@ -8,7 +8,7 @@
     4. particle number density n*_i = sum_j W(r*_ij)                                eq. (9)
     5. free-surface detection  n* < beta_low n0, or n* < beta n0 and |F| > alpha |F|0   eq. (10)-(12)
     6. pressure Poisson eq.    mixed source, wall particles solved, ghosts interpolated  eq. (8)   (pressure.py)
-    7. pressure gradient       g_i = -1/rho <grad p>_i                              eq. (4) or its p^ form
+    7. pressure gradient       g_i = -1/rho <grad p>_i                    eq. (4) or its p^ forms (gradient.py)
     8. final update            u^{n+1} = u* + dt g,  x^{n+1} = x* + dt^2 g
 
 Only fluid particles move; wall and ghost particles are fixed.  The solver owns Taichi fields and kernels only: it
@@ -24,6 +24,7 @@ import taichi as ti
 from .arch import check_running
 from .config import Case, inclined_mesh_boxes, near_inclined_faces
 from .geometry import FLUID, GHOST, WALL, build_particles
+from .gradient import GRADIENTS
 from .grid import NeighbourGrid
 from .lattice import lattice_constants
 from .operators import Operators
@@ -99,7 +100,8 @@ class MPSSolver:
                                   max(self.re_pnd, self.re_lap), self.real, serial=serial_cg,
                                   subdiv=case.grid_subdivision or (1 if arch_is_gpu else 2))
         self.ops = Operators(self.state, self.re_pnd, self.re_lap, self.n0, self.lat_lap.n0, self.lat_lap.lambda0,
-                             case.clamp_negative_pressure, case.gradient)
+                             case.clamp_negative_pressure)
+        self.gradient = GRADIENTS[case.gradient](self.ops)      # step 7's model (taichi_mps/gradient.py)
         slots = int(math.ceil(case.neighbour_capacity * self.lat_lap.neighbours))
         self.matrix_precision = case.matrix_precision     # auto: f16 weights for an f32 run on a GPU (config.py)
         if self.matrix_precision == "auto":
@@ -344,51 +346,46 @@ class MPSSolver:
 
     # -- 7. pressure gradient -------------------------------------------------------------------------------------------
     def pressure_gradient(self):
-        """acc_i = -1/rho * D/n0 sum_j (p_j + p_i) x_ij / r_ij^2 W(r_ij; re_pnd), eq. (4), for fluid particles
-        (or the p^_i form of Koshizuka et al. 1998, ``numerics.gradient = "pmin"``, the default).  Across ranks the
-        lowest acting pressure of the "sum" form is reduced over them between its loop and the gradient's."""
-        if self.dist is not None and self.ops.gradient == "sum":
+        """acc_i = -1/rho * D/n0 * the gradient model's sum (taichi_mps/gradient.py: eq. (4), its p^ form or eq. (4)'s
+        pair measured from p^_i), for fluid particles.  A model with a floor (eq. (4)'s lowest acting pressure)
+        finds it in the same launch on one process; across ranks the ranks' floors are reduced between its loop and
+        the gradient's."""
+        if self.dist is not None and self.gradient.has_floor:
             self._pressure_floor()
-            comm = self.dist.comm
-            if self.ops.clamp:
-                self.ops.p_floor_bits[None] = int(comm.allreduce(int(self.ops.p_floor_bits[None]), "min"))
-            else:
-                self.ops.p_floor[None] = float(comm.allreduce(float(self.ops.p_floor[None]), "min"))
+            self.gradient.reduce_floor(self.dist.comm)
             self._pressure_gradient(0)
         else:
             self._pressure_gradient(1)
 
     @ti.func
     def _note_floor(self, i, owned_only: ti.template()):
-        """The "sum" gradient's floor (Operators.p_floor) takes the acting pressure of fluid particle i: every one
-        on one process; across ranks (``owned_only``) a rank's own, the floor then reduced over the ranks."""
+        """The floor takes the acting pressure of fluid particle i: every one on one process; across ranks
+        (``owned_only``) a rank's own, the floor then reduced over the ranks."""
         mine = 1
         if ti.static(owned_only):
             mine = self.state.owned[i]
         if self.state.kind[i] == FLUID and self.state.active[i] and mine:
-            self.ops.note_floor(i)
+            self.gradient.note_floor(i)
 
     @ti.kernel
     def _pressure_floor(self):
-        self.ops.p_floor_bits[None] = 2147483647
-        self.ops.p_floor[None] = 3.0e38
+        for _ in range(1):
+            self.gradient.reset_floor()
         for i in self.state.x:
             self._note_floor(i, 1)
 
     @ti.kernel
     def _pressure_gradient(self, floor: ti.template()):
-        if ti.static(self.ops.gradient == "sum"):       # the lowest acting pressure (Operators.p_floor)
+        if ti.static(self.gradient.has_floor):
             if ti.static(floor):
-                self.ops.p_floor_bits[None] = 2147483647
-                self.ops.p_floor[None] = 3.0e38
+                for _ in range(1):
+                    self.gradient.reset_floor()
                 for i in self.state.x:
                     self._note_floor(i, 0)
-            if ti.static(self.ops.clamp):
-                for _ in range(1):
-                    self.ops.p_floor[None] = ti.cast(ti.bit_cast(self.ops.p_floor_bits[None], ti.f32), self.real)
+            self.gradient.finish_floor()
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
-                gp = self.ops.grad_p(i, self.grid)
+                gp = self.gradient.grad(i, self.grid)
                 a = -self.inv_rho * self.ops.c_grad * gp
                 self.state.acc[i] = a
                 if ti.static(self.extrapolate_surface):

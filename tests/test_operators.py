@@ -25,11 +25,9 @@ class Probe:
 
     @ti.kernel
     def gradient(self):
-        """The solver's own gradient (Operators.grad_p, what step 7 calls) at every particle."""
-        if ti.static(self.s.ops.gradient == "sum"):
-            self.s.ops.p_floor[None] = 0.0
+        """The solver's own gradient model (taichi_mps/gradient.py, what step 7 calls) at every particle."""
         for i in self.s.state.x:
-            self.vec[i] = self.s.ops.c_grad * self.s.ops.grad_p(i, self.s.grid)
+            self.vec[i] = self.s.ops.c_grad * self.s.gradient.grad(i, self.s.grid)
 
     @ti.kernel
     def laplacian_v(self):
@@ -66,6 +64,8 @@ def test_gradient_of_linear_field_exact(ti64, dim, gradient):
     a = np.array([3.0, -2.0, 5.0][:dim])
     s.state.p.from_numpy(100.0 + x @ a)
     pr = Probe(s)
+    if s.gradient.has_floor:
+        s.gradient.set_floor(0.0)
     pr.gradient()
     g = pr.vec.to_numpy()[interior(s, s.re_pnd + 1e-9)]
     assert len(g) > 0
@@ -92,6 +92,8 @@ def test_gradient_on_a_jittered_lattice_equals_the_pair_sum(ti64, dim, gradient)
     s.state.p.from_numpy(p)
     s.grid.build(s.state.x, s.state.active)
     pr = Probe(s)
+    if s.gradient.has_floor:
+        s.gradient.set_floor(0.0)
     pr.gradient()
     got = pr.vec.to_numpy()
     pa = np.maximum(p, 0.0)                        # clamp_negative_pressure (the default)
