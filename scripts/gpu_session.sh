@@ -100,6 +100,26 @@ bench3d_turns() {
 }
 
 case $part in
+s46)  # (~5 min) s45 cut to what matters most, for the device time left: the paper's dam break with the wall sensors
+      # with "SP" to 1.4 s, then the bench of today's default and SP on the same card, then 3-D still water with SP
+  w=/tmp/s46; mkdir -p $w
+  C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
+  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
+  d=/tmp/runs/sensors-0.01-SP
+  timeout 170 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-SP.txt
+  mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
+  pack
+  for b in default SP; do
+    set=""; [ $b = SP ] && set="$C"
+    timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 $set \
+      --out $w/bench3d-$b 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee $w/bench3d-$b.txt
+    pack
+  done
+  timeout 50 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
+    --out $w/hydrostatic3d-SP --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-SP.txt
+  rm -f $w/hydrostatic3d-SP/steps.h5; pack
+  ;;
 s45)  # (~9 min) issue #15: gradient = "sum_pmin" (eq. 4's pair sum measured from p^_i) with Xu shifting and p = 0 on
       # the surface ("SP"), which held the narrow-tank reproduction of s41-s43's blow-up on the CPU to t = 0.35 s: the
       # paper's dam break with the wall sensors to 1.4 s, a watched run to t = 0.25 s, 3-D still water, the bench of
