@@ -100,16 +100,13 @@ bench3d_turns() {
 }
 
 case $part in
-s47)  # (~3.5 min) s46 cut to its first piece, for the device time left: the paper's dam break with the wall sensors
-      # with "SP" to 1.4 s (its summary gives ms per step; s41's default on an H100: 24.6 ms per step)
-  w=/tmp/s47; mkdir -p $w
+s47)  # (~2.5 min) s46 cut to its first piece, for the device time left: the paper's dam break with the wall sensors
+      # with "SP" to 1.4 s (its summary gives ms per step; s41's default on an H100: 24.6 ms per step), its run folder
+      # straight under $out so that a run cut short by the device time still brings its probes back
   C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  d=/tmp/runs/sensors-0.01-SP
-  timeout 170 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-SP.txt
-  mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
-  pack
+  timeout 200 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 $C --out $out/sensors-0.01-SP --quiet 2>&1 | tail -6 | tee $out/run-sensors-0.01-SP.txt
   ;;
 s46)  # (~5 min) s45 cut to what matters most, for the device time left: the paper's dam break with the wall sensors
       # with "SP" to 1.4 s, then the bench of today's default and SP on the same card, then 3-D still water with SP
