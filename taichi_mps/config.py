@@ -228,7 +228,10 @@ PAIR_SUM_GRADIENTS = ("sum", "sum_pmin")    # gradients with eq. 4's pair sum p_
 # default gradient and shifting by dimension, measured (docs/study.md): in 2-D (radius 3.1 l0) eq. 4 with shifting
 # passes every validation check and brings the low wall pressures of the dam break to the SPH references'; in 3-D
 # (radius 2.1 l0, 32 neighbours) the same pair grows the dam break's volume by 3.6-5 % (0.37 % without), so 3-D
-# keeps the p^ form without shifting until a finer run says otherwise
+# keeps the p^ form without shifting until a finer run says otherwise.  Eq. 4 itself is unstable in deep 3-D water at
+# 2.1 l0 (the paper's size on a card); sum_pmin is not, but it damps a gentle wave (validate's LNG tank: period
+# -13 %) and needs p = 0 on the surface (rho g l0/2 low in still water), so it is an option for impact scenes
+# (docs/study.md, "Eq. 4 in 3-D at the paper's size")
 AUTO_GRADIENT = {2: "sum", 3: "pmin"}
 # Courant 0.3 with gamma per time in both dimensions: in 3-D still water at l0 = 0.025 m it reads within 0.8 points of
 # Courant 0.1 in a third of the steps, and the 3-D dam break's P1 and volume are as good or better (docs/study.md)
