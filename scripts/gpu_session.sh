@@ -99,34 +99,49 @@ bench3d_turns() {
   done
 }
 
-case $part in
-s47)  # (~2.5 min) s46 cut to its first piece, for the device time left: the paper's dam break with the wall sensors
-      # with "SP" to 1.4 s (its summary gives ms per step; s41's default on an H100: 24.6 ms per step), its run folder
-      # straight under $out so that a run cut short by the device time still brings its probes back
-  C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
+# issue #15's "SP" models (gradient = "sum_pmin" with Xu shifting and p = 0 on the surface) as --set arguments
+SP="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
+# the paper's dam break with the wall sensors at l0 = 0.01 m to 1.4 s, 1 ms probes; $1: time limit, $2: run folder,
+# $3: its log, the rest: --set arguments (the run's summary gives ms per step)
+sensors_with() {
+  local lim=$1 d=$2 log=$3; shift 3
   python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  timeout 200 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 $C --out $out/sensors-0.01-SP --quiet 2>&1 | tail -6 | tee $out/run-sensors-0.01-SP.txt
-  ;;
-s46)  # (~5 min) s45 cut to what matters most, for the device time left: the paper's dam break with the wall sensors
-      # with "SP" to 1.4 s, then the bench of today's default and SP on the same card, then 3-D still water with SP
-  w=/tmp/s46; mkdir -p $w
-  C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
-  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
-  d=/tmp/runs/sensors-0.01-SP
-  timeout 170 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-SP.txt
-  mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
-  pack
-  for b in default SP; do
-    set=""; [ $b = SP ] && set="$C"
+  timeout $lim python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
+    --set output.probe_interval=0.001 "$@" --out $d --quiet 2>&1 | tail -6 | tee $log
+}
+# bench at the paper's size with today's defaults, then with the models "$2..." named $1, into $w (packed after each)
+bench_default_and() {
+  local name=$1 b set; shift
+  for b in default $name; do
+    set=""; [ $b = $name ] && set="$*"
     timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 $set \
       --out $w/bench3d-$b 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee $w/bench3d-$b.txt
     pack
   done
-  timeout 50 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
-    --out $w/hydrostatic3d-SP --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-SP.txt
-  rm -f $w/hydrostatic3d-SP/steps.h5; pack
+}
+# 3-D still water at l0 = 12.5 mm with the models "$2..." named $1, into $w (packed)
+still3d_with() {
+  local name=$1; shift
+  timeout 50 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 "$@" \
+    --out $w/hydrostatic3d-$name --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-$name.txt
+  rm -f $w/hydrostatic3d-$name/steps.h5; pack
+}
+
+case $part in
+s47)  # (~2.5 min) s46 cut to its first piece, for the device time left: the paper's dam break with the wall sensors
+      # with "SP" to 1.4 s (its summary gives ms per step; s41's default on an H100: 24.6 ms per step), its run folder
+      # straight under $out so that a run cut short by the device time still brings its probes back
+  sensors_with 200 $out/sensors-0.01-SP $out/run-sensors-0.01-SP.txt $SP
+  ;;
+s46)  # (~5 min) s45 cut to what matters most, for the device time left: the paper's dam break with the wall sensors
+      # with "SP" to 1.4 s, then the bench of today's default and SP on the same card, then 3-D still water with SP
+  w=/tmp/s46; mkdir -p $w
+  d=/tmp/runs/sensors-0.01-SP
+  sensors_with 170 $d $w/run-sensors-0.01-SP.txt $SP
+  mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
+  pack
+  bench_default_and SP $SP
+  still3d_with SP $SP
   ;;
 s45)  # (~9 min) issue #15: gradient = "sum_pmin" (eq. 4's pair sum measured from p^_i) with Xu shifting and p = 0 on
       # the surface ("SP"), which held the narrow-tank reproduction of s41-s43's blow-up on the CPU to t = 0.35 s: the
@@ -134,33 +149,23 @@ s45)  # (~9 min) issue #15: gradient = "sum_pmin" (eq. 4's pair sum measured fro
       # today's default and SP on the same card, validate's spinning cylinder and LNG tank, the 3-D rolling tank in
       # the time left (most important first: the device time left may cut the part short)
   w=/tmp/s45; mkdir -p $w
-  C="--set numerics.gradient=sum_pmin --set numerics.shifting=xu --set numerics.surface_pressure=zero"
-  python3 scripts/sensor_case.py cases/dambreak.toml /tmp/dambreak_sensors.toml
   d=/tmp/runs/sensors-0.01-SP
-  timeout 170 python3 -m taichi_mps /tmp/dambreak_sensors.toml --arch cuda --l0 0.01 --t-end 1.4 \
-    --set output.probe_interval=0.001 $C --out $d --quiet 2>&1 | tail -6 | tee $w/run-sensors-0.01-SP.txt
+  sensors_with 170 $d $w/run-sensors-0.01-SP.txt $SP
   mkdir -p $w/sensors-0.01-SP; cp $d/summary.json $d/probes.h5 $d/case.toml $w/sensors-0.01-SP/ 2>/dev/null
   pack
   BLOWUP_T_END=0.25 timeout 60 python3 scripts/blowup_watch.py cuda 0.01 0.5 numerics.gradient=sum_pmin 2>&1 \
     | grep "^step" | cut -c1-120 > $w/watch-SP.txt
   tail -2 $w/watch-SP.txt; pack
-  timeout 50 python3 -m taichi_mps hydrostatic --dim 3 --arch cuda --l0 0.0125 --t-end 1.0 $C \
-    --out $w/hydrostatic3d-SP --quiet 2>&1 | tail -4 | tee $w/run-hydrostatic3d-SP.txt
-  rm -f $w/hydrostatic3d-SP/steps.h5; pack
-  for b in default SP; do
-    set=""; [ $b = SP ] && set="$C"
-    timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 $set \
-      --out $w/bench3d-$b 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee $w/bench3d-$b.txt
-    pack
-  done
+  still3d_with SP $SP
+  bench_default_and SP $SP
   if grep -q "status: ok" $w/run-sensors-0.01-SP.txt; then
-    timeout 150 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $C \
+    timeout 150 python3 -m taichi_mps validate --tier full --arch cuda --only spinning-cylinder-3d,lng-tank-3d $SP \
       --out $w/val-SP 2>&1 | grep -v "^\[Taichi\]" | tail -20 | tee $w/val-SP.txt
     find $w/val-SP -name steps.h5 -delete; pack
   fi
   left=$((565 - SECONDS))
   if grep -q "status: ok" $w/run-sensors-0.01-SP.txt && [ $left -gt 90 ]; then
-    timeout $left python3 -m taichi_mps validate --tier full --arch cuda --only rolling-tank-3d $C \
+    timeout $left python3 -m taichi_mps validate --tier full --arch cuda --only rolling-tank-3d $SP \
       --out $w/val-SP-rolling 2>&1 | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-SP-rolling.txt
     find $w/val-SP-rolling -name steps.h5 -delete; pack
   fi
