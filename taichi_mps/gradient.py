@@ -49,8 +49,10 @@ class PairSum:
 
     @ti.func
     def reset_floor(self):
-        self.p_floor_bits[None] = 2147483647
-        self.p_floor[None] = 3.0e38
+        """Before the note loop (a serial top-level loop)."""
+        for _ in range(1):
+            self.p_floor_bits[None] = 2147483647
+            self.p_floor[None] = 3.0e38
 
     @ti.func
     def note_floor(self, i):

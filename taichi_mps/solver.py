@@ -358,30 +358,26 @@ class MPSSolver:
             self._pressure_gradient(1)
 
     @ti.func
-    def _note_floor(self, i, owned_only: ti.template()):
-        """The floor takes the acting pressure of fluid particle i: every one on one process; across ranks
-        (``owned_only``) a rank's own, the floor then reduced over the ranks."""
-        mine = 1
-        if ti.static(owned_only):
-            mine = self.state.owned[i]
-        if self.state.kind[i] == FLUID and self.state.active[i] and mine:
-            self.gradient.note_floor(i)
+    def _find_floor(self, owned_only: ti.template()):
+        """The floor takes the acting pressures of the fluid particles: every one on one process; across ranks
+        (``owned_only``) a rank's own, the floor then reduced over the ranks.  Top-level loops."""
+        self.gradient.reset_floor()
+        for i in self.state.x:
+            mine = 1
+            if ti.static(owned_only):
+                mine = self.state.owned[i]
+            if self.state.kind[i] == FLUID and self.state.active[i] and mine:
+                self.gradient.note_floor(i)
 
     @ti.kernel
     def _pressure_floor(self):
-        for _ in range(1):
-            self.gradient.reset_floor()
-        for i in self.state.x:
-            self._note_floor(i, 1)
+        self._find_floor(1)
 
     @ti.kernel
     def _pressure_gradient(self, floor: ti.template()):
         if ti.static(self.gradient.has_floor):
             if ti.static(floor):
-                for _ in range(1):
-                    self.gradient.reset_floor()
-                for i in self.state.x:
-                    self._note_floor(i, 0)
+                self._find_floor(0)
             self.gradient.finish_floor()
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
