@@ -18,17 +18,12 @@ import itertools
 
 import numpy as np
 
-
-def weight(r, re):
-    """The paper's eq. 3."""
-    return np.where(r < re, re / (0.85 * r + 0.15 * re) - 1.0, 0.0)
+from taichi_mps.lattice import _offsets, lattice_constants, weight
 
 
 def modes(dim, re, courant=0.3, samples=13):
-    reach = int(np.ceil(re))
-    pts = [np.array(p, float) for p in itertools.product(range(-reach, reach + 1), repeat=dim) if any(p)]
-    pts = [p for p in pts if np.linalg.norm(p) < re]
-    n0 = float(sum(weight(np.linalg.norm(p), re) for p in pts))
+    pts = [np.array(idx, float) for idx, _ in _offsets(dim, re)]
+    n0 = lattice_constants(dim, 1.0, re).n0
 
     def pair(x):
         r = np.linalg.norm(x)
