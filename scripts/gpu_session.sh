@@ -128,6 +128,14 @@ still3d_with() {
 }
 
 case $part in
+s48)  # (~6 min) issue #15's "SP" at the paper's size with the wall sensors to 1.4 s (its run folder straight under
+      # $out), then issue #16's branch-free neighbour tasks (this tree) against the code before them (.old.tgz:
+      # e5228d3's package) in bench at the paper's size, taking turns
+  sensors_with 200 $out/sensors-0.01-SP $out/run-sensors-0.01-SP.txt $SP
+  rm -f $out/sensors-0.01-SP/steps.h5
+  w=$out/turns; mkdir -p $w; unpack_old
+  bench3d_turns $w
+  ;;
 s47)  # (~2.5 min) s46 cut to its first piece, for the device time left: the paper's dam break with the wall sensors
       # with "SP" to 1.4 s (its summary gives ms per step; s41's default on an H100: 24.6 ms per step), its run folder
       # straight under $out so that a run cut short by the device time still brings its probes back

@@ -27,7 +27,7 @@ import numpy as np
 import taichi as ti
 
 from .geometry import FLUID, GHOST, WALL
-from .operators import weight
+from .operators import weight_over_r2
 
 
 @ti.data_oriented
@@ -143,16 +143,12 @@ class NormalDivergence(LatticeDivergence):
 
     @ti.func
     def term(self, i, j, xij, r):
-        w = weight(r, self.ops.re_pnd)
-        out = ti.cast(0.0, self.s.real)
-        if w > 0 and r > self.ops.r_min:
-            vr = self.s.v[j] - self.s.v[i]
-            if self.s.kind[i] == FLUID and self.s.kind[j] != FLUID:   # a fluid row's solid neighbour
-                n = self.normal_of(j)
-                if n.norm_sqr() > 0:
-                    vr = vr.dot(n) * n
-            out = vr.dot(xij) / (r * r) * w
-        return out
+        vr = self.s.v[j] - self.s.v[i]
+        if self.s.kind[i] == FLUID and self.s.kind[j] != FLUID:   # a fluid row's solid neighbour
+            n = self.normal_of(j)
+            if n.norm_sqr() > 0:
+                vr = vr.dot(n) * n
+        return vr.dot(xij) * weight_over_r2(r, self.ops.re_pnd, self.ops.r_min)   # no branch on r: operators.weight
 
 
 DIVERGENCES = {"lattice": LatticeDivergence, "normal": NormalDivergence}

@@ -21,7 +21,7 @@ v_ij = x_ij / r^2 W(r; re_pnd) and x_ij = x_j - x_i; pressures are the acting on
 import numpy as np
 import taichi as ti
 
-from .operators import weight
+from .operators import weight_over_r2
 
 
 @ti.data_oriented
@@ -36,12 +36,9 @@ class PairSum:
 
     @ti.func
     def _term(self, i, j, xij, r):
-        w = weight(r, self.ops.re_pnd)
-        out = ti.Vector.zero(self.s.real, self.s.dim)
-        if w > 0 and r > self.ops.r_min:
-            pf = self.p_floor[None]
-            out = (self.ops.acting_pressure(j) + self.ops.acting_pressure(i) - 2.0 * pf) / (r * r) * xij * w
-        return out
+        g = weight_over_r2(r, self.ops.re_pnd, self.ops.r_min)
+        pf = self.p_floor[None]
+        return (self.ops.acting_pressure(j) + self.ops.acting_pressure(i) - 2.0 * pf) * g * xij
 
     @ti.func
     def grad(self, i, grid: ti.template()):
@@ -95,15 +92,12 @@ class PminForm:
     def _fold(self, i, j, xij, r, acc):
         """One neighbour's share, folded into acc = (A, B, m): m = min of p_i and the p_j within re_pnd."""
         D = ti.static(self.s.dim)
-        w = weight(r, self.ops.re_pnd)
-        if w > 0 and r > self.ops.r_min:
-            v = xij * (w / (r * r))
-            pj = self.ops.acting_pressure(j)
-            for a in ti.static(range(D)):
-                acc[a] += pj * v[a]
-                acc[D + a] += v[a]
-        if r < self.ops.re_pnd:
-            acc[2 * D] = ti.min(acc[2 * D], self.ops.acting_pressure(j))
+        v = xij * weight_over_r2(r, self.ops.re_pnd, self.ops.r_min)     # no branch: see operators.weight
+        pj = self.ops.acting_pressure(j)
+        for a in ti.static(range(D)):
+            acc[a] += pj * v[a]
+            acc[D + a] += v[a]
+        acc[2 * D] = ti.min(acc[2 * D], ti.select(r < self.ops.re_pnd, pj, acc[2 * D]))
         return acc
 
     @ti.func

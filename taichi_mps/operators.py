@@ -19,11 +19,30 @@ import taichi as ti
 
 @ti.func
 def weight(r, re):
-    """Modified kernel of Zhang & Wan (2012), eq. (3); zero at and beyond re, finite at r = 0."""
-    w = 0.0
-    if r < re:
-        w = re / (0.85 * r + 0.15 * re) - 1.0
-    return w
+    """Modified kernel of Zhang & Wan (2012), eq. (3); zero at and beyond re, finite at r = 0.
+
+    Written without a branch: re / (0.85 r + 0.15 re) - 1 is >= 0 exactly for r <= re, so its maximum with 0 is
+    the cut.  A neighbour loop visits every particle of the cells around i and about a third of them lie beyond
+    re; once the flow has mixed the lattice, an ``if r < re`` there is a branch the CPU cannot predict, which made
+    the 2-D PND sum 2.4x slower late in a column collapse than on the initial lattice (docs/performance.md,
+    "Branches in the neighbour loops")."""
+    return ti.max(re / (0.85 * r + 0.15 * re) - 1.0, 0.0)
+
+
+@ti.func
+def weight_over_r2(r, re, r_min):
+    """W(r; re) / r^2 for r_min < r < re, else 0, without a branch (the factor of eq. (4), (5) and the shift's
+    sums; coincident particles, r <= r_min, contribute nothing)."""
+    # W = re / (0.85 r + 0.15 re) - 1 = 0.85 (re - r) / (0.85 r + 0.15 re): one division for W / r^2
+    g = ti.max(0.85 * (re - r), 0.0) / ((0.85 * r + 0.15 * re) * ti.max(r * r, r_min * r_min))
+    return ti.select(r > r_min, g, 0.0)
+
+
+@ti.func
+def weight_over_r(r, re, r_min):
+    """W(r; re) / r for r_min < r < re, else 0, without a branch (eq. (10)'s factor)."""
+    g = ti.max(0.85 * (re - r), 0.0) / ((0.85 * r + 0.15 * re) * ti.max(r, r_min))
+    return ti.select(r > r_min, g, 0.0)
 
 
 @ti.data_oriented
@@ -61,11 +80,7 @@ class Operators:
     @ti.func
     def div_v_term(self, i, j, xij, r):
         """Velocity divergence, eq. (5) without its prefactor."""
-        w = weight(r, self.re_pnd)
-        out = 0.0
-        if w > 0 and r > self.r_min:
-            out = (self.s.v[j] - self.s.v[i]).dot(xij) / (r * r) * w
-        return out
+        return (self.s.v[j] - self.s.v[i]).dot(xij) * weight_over_r2(r, self.re_pnd, self.r_min)
 
     @ti.func
     def acting_pressure(self, j):
@@ -78,10 +93,6 @@ class Operators:
     @ti.func
     def asym_term(self, i, j, xij, r):
         """Neighbour-asymmetry vector, eq. (10) without its prefactor: (x_i - x_j) / r W."""
-        w = weight(r, self.re_pnd)
-        out = ti.Vector.zero(self.s.real, self.dim)
-        if w > 0 and r > self.r_min:
-            out = -xij / r * w
-        return out
+        return -xij * weight_over_r(r, self.re_pnd, self.r_min)
 
 

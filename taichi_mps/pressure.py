@@ -200,17 +200,20 @@ class PressureSolver:
         unknown, else return W_ij p_j, the known Dirichlet value moved to the right-hand side."""
         w = weight(r, self.ops.re_lap)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
-        if w > 0 and j < self.rows:      # j is fluid or wall (ghosts come after the rows)
+        if j < self.rows:                # j is fluid or wall (ghosts come after the rows)
             if self.unknown[j]:
                 # the diagonal sums the stored (possibly f16-rounded) weights: A stays symmetric and diagonally
                 # dominant, hence definite, whatever the storage precision
                 wq = self.stored_weight(w)
                 out[0] = wq
+                # the entry goes into the next free slot whether or not j is within re (W = 0 beyond it), and
+                # the count moves only if it is: no branch on r, which the CPU cannot predict once the lattice has
+                # mixed (operators.weight); a slot past cnt is never read
                 k = self.cnt[i]
                 if k < self.K:               # a fuller row is reported by max_row > K after the assembly
                     self.col[k, i] = j
                     self.val[k, i] = ti.cast(-wq, self.vtype)
-                self.cnt[i] = k + 1
+                self.cnt[i] = k + ti.select(w > 0, 1, 0)
             else:
                 out[0] = w
                 out[1] = w * self.s.p[j]
@@ -686,9 +689,9 @@ class PressureSolver:
     @ti.func
     def _ghost_term(self, i, j, xij, r):
         """Hydrostatically corrected pressure of a fluid/wall neighbour, weighted by W(r; re_pnd)."""
-        w = weight(r, self.ops.re_pnd)
+        w = weight(r, self.ops.re_pnd)    # 0 beyond re_pnd: no branch on r (operators.weight)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
-        if w > 0 and j < self.rows:      # a fluid or wall neighbour
+        if j < self.rows:                # a fluid or wall neighbour
             pj = self.s.p[j]  # a surface neighbour carries its Dirichlet value, with no hydrostatic shift
             if self.unknown[j]:
                 # p_i = p_j + rho (g - a_tank) . (x_i - x_j), with x_ij = x_j - x_i and g = (0, .., -g)

@@ -13,6 +13,7 @@ case that asks for it allocates or compiles any of it.
 import taichi as ti
 
 from .geometry import FLUID
+from .operators import weight
 
 SHIFT_CAP = 0.2
 
@@ -34,14 +35,15 @@ class XuShifting:
         the shift, of rbar, and of eq. (10)'s F, the outward normal of a particle near the surface)."""
         D = ti.static(self.s.dim)
         out = ti.Vector.zero(self.s.real, 2 * D + 2)
-        if r < self.re and r > self.r_min:
-            v = -xij / (r * r * r)
-            w = self.re / (0.85 * r + 0.15 * self.re) - 1.0
-            for a in ti.static(range(D)):
-                out[a] = v[a]
-                out[D + 2 + a] = -xij[a] / r * w
-            out[D] = r
-            out[D + 1] = 1.0
+        near = ti.select(r < self.re and r > self.r_min, 1.0, 0.0)   # no branch: see operators.weight
+        rs = ti.max(r, self.r_min)
+        v = -xij * (near / (rs * rs * rs))
+        wr = weight(r, self.re) / rs * near
+        for a in ti.static(range(D)):
+            out[a] = v[a]
+            out[D + 2 + a] = -xij[a] * wr
+        out[D] = r * near
+        out[D + 1] = near
         return out
 
     @ti.kernel
