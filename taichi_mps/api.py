@@ -21,9 +21,12 @@ from .errors import ArchError, CaseError
 from .simulation import Simulation as _SimulationBase   # imports taichi (not started): the API is loaded on first use
 
 
-def init(arch: str = "auto", precision: str = "f32", threads: int | None = None, debug: bool = False) -> str:
+def init(arch: str = "auto", precision: str = "f32", threads: int | None = None, debug: bool = False,
+         pin_threads: bool | None = None) -> str:
     """Start Taichi on ``"cpu"``, ``"cuda"`` or ``"auto"`` with ``precision`` (``"f32"``/``"f64"``) as its default
-    float; returns the arch used.  Starting it again resets Taichi (every field made before is gone)."""
+    float; returns the arch used.  Starting it again resets Taichi (every field made before is gone).
+    ``pin_threads``: pin the CPU worker threads one to a core (a run that has its cores to itself; None: the
+    environment variable TAICHI_MPS_PIN_THREADS=1; see taichi_mps.arch.pin_cpu_workers)."""
     if precision not in ("f32", "f64"):
         raise CaseError(f"precision {precision!r}: choose f32 or f64")
     if threads is not None and threads < 1:
@@ -34,7 +37,7 @@ def init(arch: str = "auto", precision: str = "f32", threads: int | None = None,
     from .arch import init_taichi
     if impl.get_runtime().prog is not None:
         ti.reset()
-    used = init_taichi(arch, precision, debug=debug, cpu_threads=threads)
+    used = init_taichi(arch, precision, debug=debug, cpu_threads=threads, pin_threads=pin_threads)
     _STARTED["by_api"] = False      # the caller chose this runtime: the API keeps it
     return used
 

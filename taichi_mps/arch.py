@@ -8,12 +8,15 @@ from .errors import ArchError  # noqa: F401  (re-exported: taichi_mps.arch.ArchE
 
 
 def init_taichi(arch: str = "cpu", precision: str = "f32", debug: bool = False, cpu_threads: int | None = None,
-                quiet: bool = True) -> str:
+                quiet: bool = True, pin_threads: bool | None = None, first_cpu: int = 0) -> str:
     """Initialise Taichi on ``cpu``, ``cuda`` or ``auto`` (CUDA when a CUDA GPU is present, else CPU).
 
-    Returns the arch actually used.  ``cuda`` without a usable GPU raises :class:`ArchError` (Taichi would otherwise
+    ``pin_threads`` (None: the environment variable ``TAICHI_MPS_PIN_THREADS=1``): on the CPU with more than one
+    thread, pin the thread pool's workers one to a CPU from the ``first_cpu``-th on (``pin_cpu_workers``): for a
+    run that has its cores to itself.  Returns the arch actually used.  ``cuda`` without a usable GPU raises :class:`ArchError` (Taichi would otherwise
     fall back to the CPU silently).
     """
+    PINNED.clear()
     fp = ti.f64 if precision == "f64" else ti.f32
     kw = dict(default_fp=fp, debug=debug, log_level=ti.WARN if quiet else ti.INFO)
     if arch == "auto" and not _has_cuda_driver():
@@ -31,7 +34,86 @@ def init_taichi(arch: str = "cpu", precision: str = "f32", debug: bool = False, 
     if cpu_threads:
         kw["cpu_max_num_threads"] = int(cpu_threads)
     ti.init(arch=ti.cpu, **kw)
+    if pin_threads is None:
+        import os
+        pin_threads = os.environ.get("TAICHI_MPS_PIN_THREADS", "0") == "1"
+    if pin_threads:
+        PINNED.extend(pin_cpu_workers(first_cpu))
     return "cpu"
+
+
+PINNED = []    # (thread id, cpu) of the workers the last init_taichi pinned (summary.json: "pinned_threads")
+
+
+def _thread_cpu_ns() -> dict:
+    """CPU time (ns) of each thread of this process, from /proc (schedstat; else stat's clock ticks)."""
+    import os
+    out = {}
+    for t in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{t}/schedstat") as f:
+                out[int(t)] = int(f.read().split()[0])
+        except (OSError, ValueError, IndexError):
+            try:
+                with open(f"/proc/self/task/{t}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+                out[int(t)] = (int(fields[11]) + int(fields[12])) * 10_000_000
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def pin_cpu_workers(first_cpu: int = 0) -> list:
+    """Pin each worker of Taichi's CPU thread pool to its own CPU (of those this process may use, from the
+    ``first_cpu``-th on, round robin); returns the (thread id, cpu) pairs, [] where there is nothing to do.
+
+    Why: a parallel loop wakes the pool's workers, and Linux wakes them onto the CPU of the thread that woke them;
+    the idle CPU takes them over only at the next load balancing, a few ms later.  Every kernel of a small scene
+    is shorter than that, so unpinned its loops ran on one core at a time: measured on this project's 2-core build
+    machine, a 2.5 ms loop took the same time on 2 threads as on 1 (each worker busy half the time, in turn), and a
+    25 ms one half (docs/performance.md, "Threads that take turns").  Only for a run that has its cores to itself:
+    two pinned processes on the same cores wait for each other's workers (the test suite under two pytest workers
+    took 154 s pinned against 83 s), so it is asked for, never the default.  The workers are found as the threads
+    that run a parallel loop of about 20 ms; Linux only (elsewhere nothing is pinned)."""
+    import os
+    import threading
+    import time
+    from taichi.lang import impl
+    if not (hasattr(os, "sched_setaffinity") and os.path.isdir("/proc/self/task")):
+        return []
+    cpus = sorted(os.sched_getaffinity(0))
+    n = int(impl.current_cfg().cpu_max_num_threads)
+    if n < 2 or len(cpus) < 2:
+        return []
+    main = threading.get_native_id()
+    probe = ti.field(ti.f32, shape=())
+
+    @ti.kernel
+    def spin(reps: ti.i32):
+        for k in range(64 * n):
+            s = 0.0
+            for j in range(reps):
+                s += ti.sqrt(ti.cast(k + j, ti.f32))
+            ti.atomic_add(probe[None], s * 1e-30)
+
+    spin(1)
+    reps, t0 = 20_000, time.perf_counter()
+    spin(reps)
+    dt = time.perf_counter() - t0                   # about 20 ms of the loop in all, whatever the CPU
+    reps = int(reps * min(50.0, 0.02 / max(dt, 1e-5)))
+    before = _thread_cpu_ns()
+    spin(max(reps, 1))
+    after = _thread_cpu_ns()
+    busy = sorted(t for t in after if t != main and after[t] - before.get(t, after[t]) > 0)
+    pairs = []
+    for k, tid in enumerate(busy[:n]):
+        cpu = cpus[(first_cpu + k) % len(cpus)]
+        try:
+            os.sched_setaffinity(tid, {cpu})
+        except OSError:
+            return pairs
+        pairs.append((tid, cpu))
+    return pairs
 
 
 def running() -> tuple[str, str]:

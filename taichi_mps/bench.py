@@ -59,13 +59,13 @@ def worker(cfg: dict) -> dict:
     """One configuration, in this process.  ``cfg``: case, dim, overrides, arch, threads, steps, warmup, cg_iters."""
     import taichi as ti
 
-    from .arch import init_taichi
+    from .arch import PINNED, init_taichi
     from .config import load_case
     from .solver import MPSSolver
 
     used0, gpu_name = _gpu_used_mib() if cfg["arch"] == "cuda" else (None, None)
     case = load_case(cfg["case"], dim=cfg.get("dim"), overrides=cfg.get("overrides", []))
-    arch = init_taichi(cfg["arch"], case.precision, cpu_threads=cfg.get("threads"))
+    arch = init_taichi(cfg["arch"], case.precision, cpu_threads=cfg.get("threads"), pin_threads=cfg.get("pin") or None)
     t0 = time.perf_counter()
     solver = MPSSolver(case)
     solver.grid.build(solver.state.x, solver.state.active)
@@ -160,6 +160,7 @@ def worker(cfg: dict) -> dict:
     res = {
         "case": case.name, "dim": case.dim, "l0": case.l0, "precision": case.precision, "arch": arch,
         "threads": cfg.get("threads") if arch == "cpu" else None,
+        "pinned": bool(PINNED) if arch == "cpu" else False,
         "device": gpu_name if arch == "cuda" else _cpu_name(), "code": provenance(),
         "particles": solver.counts(), "N": N, "unknowns": n_unknown, "ppe_rows": ppe.rows,
         "ppe_nonzeros_offdiag": nnz, "ppe_row_max": int(ppe.max_row[None]), "ppe_row_slots": ppe.K,
@@ -263,7 +264,8 @@ def run_configs(configs, timeout_s=None, log=print, on_result=None):
     what it measured)."""
     results = []
     for cfg in configs:
-        label = f"{cfg['arch']}" + (f" x{cfg['threads']}" if cfg.get("threads") else "")
+        label = f"{cfg['arch']}" + (f" x{cfg['threads']}" if cfg.get("threads") else "") + (
+            " pinned" if cfg.get("pin") and (cfg.get("threads") or 2) > 1 else "")
         log(f"bench: {label} ({cfg['steps']} steps after {cfg['warmup']} warm-up) ...")
         err = ""
         try:
@@ -322,7 +324,7 @@ def table(results) -> str:
         if "error" in r:
             lines.append(f"| {r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''} | error: {r['error']} |")
             continue
-        name = r["arch"] + (f" x{r['threads']}" if r.get("threads") else "")
+        name = r["arch"] + (f" x{r['threads']}" if r.get("threads") else "") + (" pinned" if r.get("pinned") else "")
         cells = [name, f"{r['step_ms']:.2f}"] + [f"{r['phase_ms'][p]:.2f}" for p in PHASE_SHORT] + [
             f"{r['cg_iterations_per_step']:.1f}", f"{r['cg_iteration_ms']:.3f}", f"{r['cg_bare_iteration_ms']:.3f}",
             f"{r['cg_floor_ms']:.3f}", f"{r['cg_iteration_over_floor']:.2f}",
@@ -366,7 +368,8 @@ def bar_chart(results, path: Path):
     ok = [r for r in results if "error" not in r]
     if not ok:
         return
-    names = [r["arch"] + (f" x{r['threads']}" if r.get("threads") else "") for r in ok]
+    names = [r["arch"] + (f" x{r['threads']}" if r.get("threads") else "") + (" pinned" if r.get("pinned") else "")
+             for r in ok]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     bottom = np.zeros(len(ok))
     for p, short in PHASE_SHORT.items():
