@@ -25,6 +25,10 @@
 
 All positions are measured from the tank's inner faces (x = 0 is the inner face of the upstream wall).
 
+Each kind is a reader class in ``PROBE_KINDS`` (its fields, kernels and ``read``); its keys are validated by
+``config.PROBE_SCHEMA[kind]``.  A new kind is a class here and its keys there; :class:`ProbeSet` makes the readers
+of the kinds a case uses (no fields for the others) and puts their values in the case's order.
+
 Across ranks (taichi_mps/parallel) every probe is a sum, maximum or fit over particles: each rank reduces its owned
 particles (its halo copies are masked out by ``state.owned``) and ``comm`` combines the ranks' parts; sampled after
 the halo refresh, a neighbour count near a cut sees the same neighbours as on one process.
@@ -51,79 +55,29 @@ def kernel_mean(dim: int, re: float, l0: float) -> float:
 
 
 @ti.data_oriented
-class ProbeSet:
-    def __init__(self, solver, probes, comm=None, excluded=None):
-        """``comm``: the ranks' reducer (taichi_mps/parallel/comm.py; None on one process); ``excluded``: the run's
-        global excluded count (default: the solver's)."""
-        from .parallel.comm import SerialComm
-        self.comm = comm if comm is not None else SerialComm()
-        self.excluded = excluded if excluded is not None else (lambda: solver.excluded)
-        self.solver = solver
-        self.s = solver.state
-        self.grid = solver.grid
-        self.dim = solver.dim
-        self.l0 = solver.case.l0
-        self.probes = list(probes)
-        self.names = [p.name for p in self.probes]
-        self._max = ti.field(ti.f64, shape=())
-        # the pressure probes, all sampled in one pass over the particles (one kernel, one read for all of them):
-        # each one's point c (3), face normal n (3), half face, radius and fit (``_spec``); its sums: count, sum p,
-        # sum d (D), sum d p (D), sum d d^T (D x D), d = x - c (``_fit``); its reading (``_read``)
-        self._n_pressure = max(1, sum(p.kind == "pressure" for p in self.probes))
+class PressureProbes:
+    """``pressure`` probes, all sampled in one pass over the particles (one kernel, one read for all of them): each
+    one's point c (3), face normal n (3), half face, radius and fit (``_spec``); its sums: count, sum p, sum d (D),
+    sum d p (D), sum d d^T (D x D), d = x - c (``_fit``); its reading (``_read``)."""
+
+    def __init__(self, ps, probes):
+        self.ps, self.probes = ps, list(probes)
+        self.solver, self.s, self.grid, self.comm = ps.solver, ps.s, ps.grid, ps.comm
+        self.dim, self.l0 = ps.dim, ps.l0
+        self._n_pressure = max(1, len(self.probes))
         self._spec = ti.field(ti.f64, shape=(self._n_pressure, 9))
         self._fit = ti.field(ti.f64, shape=(self._n_pressure, 2 + 2 * self.dim + self.dim * self.dim))
         self._read = ti.field(ti.f64, shape=self._n_pressure)
-        self._imax = ti.field(ti.i32, shape=())       # f32 bits of the front's distance (_front)
-        # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (reduce.py)
-        self.partials = bool(getattr(solver.ppe, "block_partials", False))
-        self._diag = ti.Vector.field(6, ti.f64, shape=()) if self.partials else None
-        self._diag_sums = PartialSums(self.s.N, components=6) if self.partials else None
-        # fraction gauges: the fluid fraction at column points l0/4 apart, from the gauge's z to the domain's top
-        self.dz = 0.25 * self.l0
-        top = float(self.grid.lo[-1]) + self.grid.shape[-1] * self.grid.h
-        self._nz = {p.name: max(1, int(math.ceil((top - 0.0) / self.dz))) for p in self.probes
-                    if p.kind == "wave_gauge" and p.method == "fraction"}
-        self._col = ti.field(ti.f64, shape=max(self._nz.values())) if self._nz else None
-        self.nbar = kernel_mean(self.dim, solver.re_pnd, self.l0)
 
-    def _pad(self, pos):
-        """A dim-D point as [x, y, z] (2-D: y = 0)."""
-        v = [float(c) for c in pos]
-        return (v[0], 0.0, v[1]) if self.dim == 2 else (v[0], v[1], v[2])
-
-    def _turned(self, axis: int, R) -> tuple:
-        """The tank's unit vector along its dim-D ``axis``, turned by R: [x, y, z] (exact 0s and 1s unturned)."""
-        e = np.zeros(self.dim)
-        e[axis] = 1.0
-        e3 = np.array(self._pad(e))
-        return tuple(float(v) for v in (e3 if np.array_equal(R, np.eye(3)) else R @ e3))
-
-    def _front_floor(self, u, axis: int, R) -> float:
-        """A lower bound of x . u over the scene: its lower corner on ``axis`` (unturned), else the least x . u over
-        the corners of the domain box."""
-        if np.array_equal(R, np.eye(3)):
-            return float(self.solver.origin[axis])
-        from .motion import _box_corners        # only a moving tank turns, so only it imports the motion module
-        corners = _box_corners(self.solver.particles.domain_lo, self.solver.particles.domain_hi, self.dim)
-        return float(min(np.dot(self._pad(c), u) for c in corners)) - self.l0
-
-    @ti.func
-    def _dvec(self, a0, a1, a2):
-        """[x, y, z] as the solver's dim-D f64 vector (2-D: x and z)."""
-        v = ti.Vector.zero(ti.f64, self.dim)
-        if ti.static(self.dim == 3):
-            v = ti.Vector([a0, a1, a2], dt=ti.f64)
-        else:
-            v = ti.Vector([a0, a2], dt=ti.f64)
-        return v
-
-    @ti.func
-    def _mine(self, i):
-        """1 unless particle i is a halo copy of another rank's (a multi-rank run)."""
-        out = 1
-        if ti.static(self.s.has_owned):
-            out = self.s.owned[i]
-        return out
+    def read(self, R) -> list:
+        """The probes' values; their points are carried by the (moving) tank, one pose for all of them."""
+        m = self.solver.motion
+        points = np.array([p.position for p in self.probes], float).reshape(-1, self.dim)
+        if m is not None and len(points):
+            points = m.transform(points, self.solver.t)
+        specs = [(*self.ps._pad(pos), *self.ps._turned(max(p.normal, 0), R), 0.5 * p.diameter, p.radius * self.l0,
+                  float(p.fit == "linear")) for p, pos in zip(self.probes, points)]
+        return [float(v) for v in self._pressures(specs)] if specs else []
 
     def _pressure(self, c, n, half, radius, linear) -> float:
         """Acting pressure of the particles within ``radius`` of a disc (segment in 2-D) of radius ``half`` centred
@@ -155,10 +109,10 @@ class ProbeSet:
             self._fit[k, m] = 0.0
         D = ti.static(self.dim)
         for i in self.s.x:
-            if self.s.active[i] and self._mine(i):
+            if self.s.active[i] and self.ps._mine(i):
                 for k in range(k_n):
-                    c = self._dvec(self._spec[k, 0], self._spec[k, 1], self._spec[k, 2])
-                    nv = self._dvec(self._spec[k, 3], self._spec[k, 4], self._spec[k, 5])
+                    c = self.ps._dvec(self._spec[k, 0], self._spec[k, 1], self._spec[k, 2])
+                    nv = self.ps._dvec(self._spec[k, 3], self._spec[k, 4], self._spec[k, 5])
                     half, radius = self._spec[k, 6], self._spec[k, 7]
                     d = ti.Vector.zero(ti.f64, D)
                     for a in ti.static(range(D)):
@@ -202,10 +156,40 @@ class ProbeSet:
                         out -= g.dot(xm)
             self._read[k] = out
 
+
+@ti.data_oriented
+class WaveGauges:
+    """``wave_gauge`` probes: ``method = "fraction"`` (the fluid fraction at column points l0/4 apart, from the
+    gauge's foot to the domain's top) or ``"highest"``."""
+
+    def __init__(self, ps, probes):
+        self.ps, self.probes = ps, list(probes)
+        self.solver, self.s, self.grid, self.comm = ps.solver, ps.s, ps.grid, ps.comm
+        self.dim, self.l0 = ps.dim, ps.l0
+        self._max = ti.field(ti.f64, shape=())
+        self.dz = 0.25 * self.l0
+        top = float(self.grid.lo[-1]) + self.grid.shape[-1] * self.grid.h
+        self._nz = {p.name: max(1, int(math.ceil((top - 0.0) / self.dz))) for p in self.probes
+                    if p.method == "fraction"}
+        self._col = ti.field(ti.f64, shape=max(self._nz.values())) if self._nz else None
+        self.nbar = kernel_mean(self.dim, self.solver.re_pnd, self.l0)
+
+    def read(self, R) -> list:
+        """Each gauge measured along the tank's up, from its (moving) floor."""
+        out = []
+        for p in self.probes:
+            foot, up = self._gauge_line(p.position)
+            if p.method == "fraction":
+                out.append(self._fraction_gauge(foot, up, self._nz[p.name]))
+            else:
+                z = self.comm.allreduce(float(self._wave_gauge(*foot, *up, p.radius * self.l0)), "max")
+                out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
+        return out
+
     @ti.func
     def _fraction_term(self, j, d, r):
         out = ti.cast(0.0, ti.f64)
-        if self.s.kind[j] == FLUID and self.s.active[j] and self._mine(j):
+        if self.s.kind[j] == FLUID and self.s.active[j] and self.ps._mine(j):
             out = ti.cast(weight(r, self.solver.re_pnd), ti.f64)
         return out
 
@@ -247,7 +231,7 @@ class ProbeSet:
         o3 = ti.Vector([o0, o1, o2])
         e3 = ti.Vector([e0, e1, e2])
         for i in self.s.x:
-            if self.s.active[i] and self.s.kind[i] == FLUID and self._mine(i):
+            if self.s.active[i] and self.s.kind[i] == FLUID and self.ps._mine(i):
                 d = ti.Vector.zero(ti.f64, 3)
                 if ti.static(self.dim == 3):
                     d = ti.Vector([ti.cast(self.s.x[i][0], ti.f64), ti.cast(self.s.x[i][1], ti.f64),
@@ -268,6 +252,43 @@ class ProbeSet:
             foot, up = m.transform(foot, t), m.pose(t).R @ up
         return [float(v) for v in embed3(foot, self.dim)], [float(v) for v in up]
 
+
+@ti.data_oriented
+class FrontProbes:
+    """``front`` probes, measured from the (moving, turning) upstream wall along the tank's axis."""
+
+    def __init__(self, ps, probes):
+        self.ps, self.probes = ps, list(probes)
+        self.solver, self.s, self.grid, self.comm = ps.solver, ps.s, ps.grid, ps.comm
+        self.dim, self.l0 = ps.dim, ps.l0
+        self._imax = ti.field(ti.i32, shape=())       # f32 bits of the front's distance (_front)
+
+    def read(self, R) -> list:
+        out = []
+        m = self.solver.motion
+        for p in self.probes:
+            u = self.ps._turned(p.axis, R)
+            wall = m.transform(np.zeros(self.dim), self.solver.t) if m is not None else np.zeros(self.dim)
+            lo = self._front_floor(u, p.axis, R)
+            x = self._front_along(u, p.min_neighbours, lo)
+            if x > -1e29:
+                # measured along the tank's axis from the (moving, turning) upstream wall's inner face; a particle
+                # pressed against the far wall cannot put the front past the wall's inner face
+                off = float(np.dot(self.ps._pad(wall), u))
+                out.append(min(x - off + 0.5 * self.l0, self.solver.case.tank[p.axis]))
+            else:
+                out.append(0.0)
+        return out
+
+    def _front_floor(self, u, axis: int, R) -> float:
+        """A lower bound of x . u over the scene: its lower corner on ``axis`` (unturned), else the least x . u over
+        the corners of the domain box."""
+        if np.array_equal(R, np.eye(3)):
+            return float(self.solver.origin[axis])
+        from .motion import _box_corners        # only a moving tank turns, so only it imports the motion module
+        corners = _box_corners(self.solver.particles.domain_lo, self.solver.particles.domain_hi, self.dim)
+        return float(min(np.dot(self.ps._pad(c), u) for c in corners)) - self.l0
+
     @ti.func
     def _fluid_nb(self, i, j, xij, r):
         out = 0
@@ -285,10 +306,10 @@ class ProbeSet:
         to 4 m long.  ``lo`` is the scene's, not a rank's grid's, so that the rounding is the same on every rank
         count.  Along an axis, x . u is that coordinate exactly."""
         D = ti.static(self.dim)
-        u = self._dvec(u0, u1, u2)
+        u = self.ps._dvec(u0, u1, u2)
         self._imax[None] = -1
         for i in self.s.x:
-            if self.s.active[i] and self.s.kind[i] == FLUID and self._mine(i):
+            if self.s.active[i] and self.s.kind[i] == FLUID and self.ps._mine(i):
                 xu = ti.cast(0.0, ti.f64)
                 for a in ti.static(range(D)):
                     xu += ti.cast(self.s.x[i][a], ti.f64) * u[a]
@@ -318,6 +339,72 @@ class ProbeSet:
             if x > -1e29 or top - width <= lo:
                 return x
             width *= 4.0
+
+
+PROBE_KINDS = {"pressure": PressureProbes, "wave_gauge": WaveGauges, "front": FrontProbes}
+
+
+@ti.data_oriented
+class ProbeSet:
+    def __init__(self, solver, probes, comm=None, excluded=None):
+        """``comm``: the ranks' reducer (taichi_mps/parallel/comm.py; None on one process); ``excluded``: the run's
+        global excluded count (default: the solver's)."""
+        from .parallel.comm import SerialComm
+        self.comm = comm if comm is not None else SerialComm()
+        self.excluded = excluded if excluded is not None else (lambda: solver.excluded)
+        self.solver = solver
+        self.s = solver.state
+        self.grid = solver.grid
+        self.dim = solver.dim
+        self.l0 = solver.case.l0
+        self.probes = list(probes)
+        self.names = [p.name for p in self.probes]
+        unknown = sorted({p.kind for p in self.probes} - set(PROBE_KINDS))
+        if unknown:
+            raise ValueError(f"probe kind {unknown[0]!r}: not one of {', '.join(PROBE_KINDS)}")
+        # one reader per kind the case uses, with the indices of its probes in the case's order
+        self.readers = {kind: (cls(self, [p for p in self.probes if p.kind == kind]),
+                               [k for k, p in enumerate(self.probes) if p.kind == kind])
+                        for kind, cls in PROBE_KINDS.items() if any(p.kind == kind for p in self.probes)}
+        # on a GPU the diagnostics' six f64 sums go through per-warp partial sums, as the CG's (reduce.py)
+        self.partials = bool(getattr(solver.ppe, "block_partials", False))
+        self._diag = ti.Vector.field(6, ti.f64, shape=()) if self.partials else None
+        self._diag_sums = PartialSums(self.s.N, components=6) if self.partials else None
+
+    def reader(self, kind: str):
+        """The reader of ``kind`` (PROBE_KINDS), or None when the case has no probe of it."""
+        entry = self.readers.get(kind)
+        return entry[0] if entry else None
+
+    def _pad(self, pos):
+        """A dim-D point as [x, y, z] (2-D: y = 0)."""
+        v = [float(c) for c in pos]
+        return (v[0], 0.0, v[1]) if self.dim == 2 else (v[0], v[1], v[2])
+
+    def _turned(self, axis: int, R) -> tuple:
+        """The tank's unit vector along its dim-D ``axis``, turned by R: [x, y, z] (exact 0s and 1s unturned)."""
+        e = np.zeros(self.dim)
+        e[axis] = 1.0
+        e3 = np.array(self._pad(e))
+        return tuple(float(v) for v in (e3 if np.array_equal(R, np.eye(3)) else R @ e3))
+
+    @ti.func
+    def _dvec(self, a0, a1, a2):
+        """[x, y, z] as the solver's dim-D f64 vector (2-D: x and z)."""
+        v = ti.Vector.zero(ti.f64, self.dim)
+        if ti.static(self.dim == 3):
+            v = ti.Vector([a0, a1, a2], dt=ti.f64)
+        else:
+            v = ti.Vector([a0, a2], dt=ti.f64)
+        return v
+
+    @ti.func
+    def _mine(self, i):
+        """1 unless particle i is a halo copy of another rank's (a multi-rank run)."""
+        out = 1
+        if ti.static(self.s.has_owned):
+            out = self.s.owned[i]
+        return out
 
     @ti.kernel
     def _energies(self, gravity: ti.f64) -> ti.types.vector(6, ti.f64):
@@ -365,36 +452,9 @@ class ProbeSet:
     def sample(self) -> np.ndarray:
         """One value per probe, in the order of ``names``.  Probes are fixed to the tank: with a moving tank their
         points move with it, and the front is measured from the moving upstream wall."""
-        out = []
         m = self.solver.motion
         R = m.pose(self.solver.t).R if m is not None else np.eye(3)
-        pressure = [p for p in self.probes if p.kind == "pressure"]
-        points = np.array([p.position for p in pressure], float).reshape(-1, self.dim)
-        if m is not None and len(points):        # carried by the tank: one pose for all of them
-            points = m.transform(points, self.solver.t)
-        specs = [(*self._pad(pos), *self._turned(max(p.normal, 0), R), 0.5 * p.diameter, p.radius * self.l0,
-                  float(p.fit == "linear")) for p, pos in zip(pressure, points)]
-        pressures = iter(self._pressures(specs)) if specs else iter(())
-        for p in self.probes:
-            if p.kind == "pressure":
-                out.append(float(next(pressures)))
-            elif p.kind == "wave_gauge" and p.method == "fraction":
-                foot, up = self._gauge_line(p.position)       # measured along the tank's up, from its floor
-                out.append(self._fraction_gauge(foot, up, self._nz[p.name]))
-            elif p.kind == "wave_gauge":
-                foot, up = self._gauge_line(p.position)
-                z = self.comm.allreduce(float(self._wave_gauge(*foot, *up, p.radius * self.l0)), "max")
-                out.append(z + 0.5 * self.l0 if z > -1e29 else 0.0)
-            elif p.kind == "front":
-                u = self._turned(p.axis, R)
-                wall = m.transform(np.zeros(self.dim), self.solver.t) if m is not None else np.zeros(self.dim)
-                lo = self._front_floor(u, p.axis, R)
-                x = self._front_along(u, p.min_neighbours, lo)
-                if x > -1e29:
-                    # measured along the tank's axis from the (moving, turning) upstream wall's inner face; a
-                    # particle pressed against the far wall cannot put the front past the wall's inner face
-                    off = float(np.dot(self._pad(wall), u))
-                    out.append(min(x - off + 0.5 * self.l0, self.solver.case.tank[p.axis]))
-                else:
-                    out.append(0.0)
-        return np.array(out, dtype=np.float64)
+        out = np.zeros(len(self.probes), dtype=np.float64)
+        for reader, index in self.readers.values():
+            out[index] = reader.read(R)
+        return out

@@ -422,12 +422,12 @@ def test_sensor_faces_and_the_front_turn_with_the_tank(ti64, dim):
     # what a lab-frame face would have read: the same disc, its normal along the lab's x
     lab = ProbeSet(s, case.probes)
     c = s.motion.transform(np.array(case.probes[0].position), 1.0)
-    got = lab._pressure(lab._pad(c), (1.0, 0.0, 0.0), 4 * l0, case.probes[0].radius * l0, 0)
+    got = lab.reader("pressure")._pressure(lab._pad(c), (1.0, 0.0, 0.0), 4 * l0, case.probes[0].radius * l0, 0)
     assert abs(got / face0 - 1) > 0.05
     # and a front along the lab's x, from the turned upstream wall's foot
     pr = case.probes[1]
     wall = s.motion.transform(np.zeros(dim), 1.0)
-    x_lab = lab._front(1.0, 0.0, 0.0, pr.min_neighbours, float(s.origin[0]), -1e30) - wall[0] + 0.5 * l0
+    x_lab = lab.reader("front")._front(1.0, 0.0, 0.0, pr.min_neighbours, float(s.origin[0]), -1e30) - wall[0] + 0.5 * l0
     assert abs(x_lab / front0 - 1) > 0.05
 
 

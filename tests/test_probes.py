@@ -66,15 +66,16 @@ def test_front_ignores_detached_droplets(ti64):
     case = load_case("martin_moyce", overrides=["numerics.l0=0.02", F64])
     s = MPSSolver(case)
     probes = ProbeSet(s, case.probes)
+    front = probes.reader("front")
     pr = case.probes[0]
     lo = float(s.origin[0])
 
     def full_pass():
-        return probes._front(1.0, 0.0, 0.0, pr.min_neighbours, lo, -1e30)
+        return front._front(1.0, 0.0, 0.0, pr.min_neighbours, lo, -1e30)
     a = 0.2
     s.grid.build(s.state.x, s.state.active)
     assert probes.sample()[0] == pytest.approx(a, abs=1e-6)
-    assert probes._front_along((1.0, 0.0, 0.0), pr.min_neighbours, lo) == full_pass()
+    assert front._front_along((1.0, 0.0, 0.0), pr.min_neighbours, lo) == full_pass()
     # throw two fluid particles far ahead (a spray of droplets): the front must not jump
     x = s.state.x.to_numpy()
     fluid = np.nonzero(s.particles.kind == FLUID)[0]
@@ -83,7 +84,7 @@ def test_front_ignores_detached_droplets(ti64):
     s.state.x.from_numpy(x)
     s.grid.build(s.state.x, s.state.active)
     assert probes.sample()[0] == pytest.approx(a, abs=1e-6)
-    assert probes._front_along((1.0, 0.0, 0.0), pr.min_neighbours, lo) == full_pass()
+    assert front._front_along((1.0, 0.0, 0.0), pr.min_neighbours, lo) == full_pass()
     assert 0.78 - 8 * s.re_pnd > a             # the first band (8 re behind the droplets) misses the column
     # a coherent tongue of water (a block of 3 x 2 particles) does count
     for k, (dx, dz) in enumerate([(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (2, 1)]):
@@ -91,7 +92,7 @@ def test_front_ignores_detached_droplets(ti64):
     s.state.x.from_numpy(x)
     s.grid.build(s.state.x, s.state.active)
     assert probes.sample()[0] == pytest.approx(0.5 + 2.5 * case.l0, abs=1e-6)
-    assert probes._front_along((1.0, 0.0, 0.0), pr.min_neighbours, lo) == full_pass()
+    assert front._front_along((1.0, 0.0, 0.0), pr.min_neighbours, lo) == full_pass()
 
 
 def test_volume_diagnostic_sees_compression(ti64):

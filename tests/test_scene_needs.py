@@ -6,10 +6,10 @@ import sys
 import numpy as np
 import pytest
 
-from taichi_mps.config import load_case
+from taichi_mps.config import PROBE_SCHEMA, load_case
 from taichi_mps.geometry import GHOST, WALL
 from taichi_mps.memory import solver_bytes
-from taichi_mps.probes import ProbeSet
+from taichi_mps.probes import PROBE_KINDS, PressureProbes, ProbeSet
 from taichi_mps.simulation import run_case
 from taichi_mps.solver import MPSSolver
 
@@ -41,11 +41,20 @@ def test_translating_tank_has_no_rotation_state(ti32):
 
 @pytest.mark.slow
 def test_no_pressure_probe_no_pressure_kernel(ti32):
-    before = _compiled(ProbeSet._pressure_sums)
+    before = _compiled(PressureProbes._pressure_sums)
     run_case(load_case("martin_moyce", overrides=["numerics.l0=0.04"]), None, max_steps=2)   # front only
-    assert _compiled(ProbeSet._pressure_sums) == before
+    assert _compiled(PressureProbes._pressure_sums) == before
     run_case(load_case("hydrostatic", overrides=["numerics.l0=0.05"]), None, max_steps=2)    # P_bottom
-    assert _compiled(ProbeSet._pressure_sums) == before + 1
+    assert _compiled(PressureProbes._pressure_sums) == before + 1
+
+
+def test_probe_readers_only_for_the_kinds_a_case_has(ti32):
+    """A case's probes make the readers (and fields) of their kinds only (probes.PROBE_KINDS); catches a reader
+    built for every kind, or a probe whose kind has no reader."""
+    case = load_case("martin_moyce", overrides=["numerics.l0=0.04"])         # one front probe
+    ps = ProbeSet(MPSSolver(case), case.probes)
+    assert set(ps.readers) == {"front"} and ps.reader("pressure") is None and ps.reader("wave_gauge") is None
+    assert set(PROBE_KINDS) == set(PROBE_SCHEMA)                               # every kind the schema takes is read
 
 
 def test_memory_grows_with_the_scene(ti32):
@@ -85,7 +94,7 @@ def test_open_top_has_no_lid_layers(ti32):
 
 def test_plain_run_imports_no_rendering_or_motion():
     code = ("import sys, taichi as ti; ti.init(arch=ti.cpu, log_level=ti.ERROR)\n"
-            "from taichi_mps.config import load_case\nfrom taichi_mps.simulation import run_case\n"
+            "from taichi_mps.config import PROBE_SCHEMA, load_case\nfrom taichi_mps.simulation import run_case\n"
             "run_case(load_case('hydrostatic', overrides=['numerics.l0=0.05']), None, max_steps=2)\n"
             "print([m for m in ('taichi_mps.render', 'taichi_mps.motion', 'taichi_mps.tank', 'taichi_mps.mesh', 'taichi_mps.plotting', "
             "'matplotlib') "
