@@ -120,21 +120,136 @@ def pad3(a: np.ndarray) -> np.ndarray:
     return a
 
 
-class SnapshotWriter:
-    """Particle snapshots that ParaView opens as a time series.
+class XdmfFormat:
+    """``xdmf``: one HDF5 file per frame, ``snapshots/NNNNNN.h5`` (datasets ``x`` (N, 3) and one per field,
+    attributes ``time`` and ``step``), and the index ``snapshots.xdmf`` (a temporal collection of poly-vertex grids;
+    a frame written in parts, PartSnapshotWriter, is a spatial collection of one grid per part)."""
+    name, ext, index_name = "xdmf", ".h5", "snapshots.xdmf"
 
-    ``xdmf``: one HDF5 file per frame, ``snapshots/NNNNNN.h5`` (datasets ``x`` (N, 3) and one per field), and the
-    index ``snapshots.xdmf`` (a temporal collection of poly-vertex grids).  ``vtu``: ``snapshots/NNNNNN.vtu`` through
-    meshio and the index ``snapshots.pvd``.  Every frame is written to a temporary name and renamed, and the index is
-    rewritten the same way after it, so a run killed at any moment leaves complete frames and a valid index.
-    Only the particle kinds and fields the case asks for are written (float32 unless snapshot_precision = f64).
+    def write_frame(self, tmp: Path, name: str, t: float, step: int, data: dict):
+        with h5py.File(tmp, "w") as h:
+            h.attrs["time"] = t
+            h.attrs["step"] = step
+            for f, a in data.items():
+                h.create_dataset(f, data=a)
+
+    def frame_time(self, path: Path) -> tuple[float, int]:
+        with h5py.File(path, "r") as h:
+            return float(h.attrs["time"]), int(h.attrs["step"])
+
+    def read(self, path: Path) -> dict:
+        if _is_part(path):          # a frame in parts: all of them, in global order
+            stem = path.name.split(".")[0]
+            with h5py.File(path, "r") as h:
+                n, t = int(h.attrs["parts"]), float(h.attrs["time"])
+            parts = []
+            for r in range(n):
+                with h5py.File(path.with_name(_part_name(stem, r)), "r") as h:
+                    parts.append({k: h[k][...] for k in h.keys()})
+            order = np.argsort(np.concatenate([p["id"] for p in parts]), kind="stable")
+            out = {k: np.concatenate([p[k] for p in parts])[order] for k in parts[0] if k != "id"}
+            out["time"] = t
+            return out
+        with h5py.File(path, "r") as h:
+            out = {k: h[k][...] for k in h.keys()}
+            out["time"] = float(h.attrs["time"])
+            return out
+
+    def index(self, w) -> str:
+        grids = []
+        for t, _, name, parts in w.frames:
+            if parts is None:
+                grids.append(self._grid(w, f"t{t!r}", t, name, w.count))
+            else:                     # a frame in parts: a spatial collection of one grid per part
+                inner = "".join(self._grid(w, f"t{t!r}p{r}", None, _part_name(name, r), n)
+                                for r, n in enumerate(parts))
+                grids.append(f'   <Grid Name="t{t!r}" GridType="Collection" CollectionType="Spatial">'
+                             f'<Time Value="{t!r}"/>' + inner + "</Grid>")
+        return ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
+                '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
+                + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")
+
+    @staticmethod
+    def _grid(w, gname: str, t, name: str, n: int) -> str:
+        """One poly-vertex grid of ``n`` particles from the HDF5 file ``snapshots/name`` (with its time, unless it
+        is a part of a frame)."""
+        prec = 8 if w.dtype == np.float64 else 4
+        attrs = []
+        for f in w.fields:
+            if f == "v":
+                attrs.append(f'<Attribute Name="v" AttributeType="Vector" Center="Node"><DataItem '
+                             f'Dimensions="{n} 3" NumberType="Float" Precision="{prec}" Format="HDF">'
+                             f'snapshots/{name}:/v</DataItem></Attribute>')
+            else:
+                nt, pr = ("Int", 4) if f in ("kind", "surface", "active") else ("Float", prec)
+                attrs.append(f'<Attribute Name="{f}" AttributeType="Scalar" Center="Node"><DataItem '
+                             f'Dimensions="{n}" NumberType="{nt}" Precision="{pr}" Format="HDF">'
+                             f'snapshots/{name}:/{f}</DataItem></Attribute>')
+        time = f'<Time Value="{t!r}"/>' if t is not None else ""
+        return (f'   <Grid Name="{gname}" GridType="Uniform">{time}'
+                f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>'
+                f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" NumberType="Float" '
+                f'Precision="{prec}" Format="HDF">snapshots/{name}:/x</DataItem></Geometry>'
+                + "".join(attrs) + "</Grid>")
+
+
+class VtuFormat:
+    """``vtu``: ``snapshots/NNNNNN.vtu`` through meshio, a side file ``NNNNNN.vtu.json`` with its time and step (VTU
+    has no place for them that meshio writes), and the index ``snapshots.pvd``."""
+    name, ext, index_name = "vtu", ".vtu", "snapshots.pvd"
+
+    def write_frame(self, tmp: Path, name: str, t: float, step: int, data: dict):
+        import meshio
+        n = len(data["x"])
+        mesh = meshio.Mesh(data["x"], [("vertex", np.arange(n).reshape(-1, 1))],
+                           point_data={f: a for f, a in data.items() if f != "x"})
+        meshio.write(tmp, mesh, file_format="vtu")
+        (tmp.parent / (name + ".json")).write_text(json.dumps({"time": t, "step": step}))
+
+    def frame_time(self, path: Path) -> tuple[float, int]:
+        meta = json.loads(path.with_name(path.name + ".json").read_text())
+        return float(meta["time"]), int(meta["step"])
+
+    def read(self, path: Path) -> dict:
+        import meshio
+        m = meshio.read(path)
+        out = {"x": m.points}
+        out.update({k: np.asarray(v) for k, v in m.point_data.items()})
+        out["time"] = self.frame_time(path)[0]
+        return out
+
+    def index(self, w) -> str:
+        rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="0" file="snapshots/{n}"/>'
+                         for t, _, n, _ in w.frames)
+        return ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
+                f"{rows}\n  </Collection>\n</VTKFile>\n")
+
+
+# the snapshot formats by name (case key output.snapshot_format): a new one is a class with these five members
+SNAPSHOT_FORMATS = {f.name: f for f in (XdmfFormat(), VtuFormat())}
+
+
+def _format_of(path: Path):
+    """The format whose frame files end as ``path`` does."""
+    for f in SNAPSHOT_FORMATS.values():
+        if path.suffix == f.ext:
+            return f
+    raise ValueError(f"{path}: not a snapshot frame ({', '.join(f.ext for f in SNAPSHOT_FORMATS.values())})")
+
+
+class SnapshotWriter:
+    """Particle snapshots that ParaView opens as a time series, in one of ``SNAPSHOT_FORMATS``.  Every frame is
+    written to a temporary name and renamed, and the index is rewritten the same way after it, so a run killed at
+    any moment leaves complete frames and a valid index.  Only the particle kinds and fields the case asks for are
+    written (float32 unless snapshot_precision = f64).
     """
 
     def __init__(self, run_dir: Path, kind: np.ndarray, fields, kinds, fmt: str = "xdmf", precision: str = "f32",
                  keep_until: float | None = None):
+        self.format = SNAPSHOT_FORMATS[fmt]
         self.dir = Path(run_dir) / "snapshots"
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.index = Path(run_dir) / ("snapshots.xdmf" if fmt == "xdmf" else "snapshots.pvd")
+        self.index = Path(run_dir) / self.format.index_name
         self.fmt = fmt
         self.fields = list(fields)
         self.dtype = np.float64 if precision == "f64" else np.float32
@@ -142,7 +257,7 @@ class SnapshotWriter:
         self.sel = np.nonzero(np.isin(kind, codes))[0]
         # (time, step, file name, None) of a whole frame, (time, step, frame number, particles per part) of a frame
         # written in parts (PartSnapshotWriter); resume keeps the frames up to the checkpoint
-        self.frames: list[tuple] = _keep_frames(self.dir, ".h5" if fmt == "xdmf" else ".vtu", keep_until)
+        self.frames: list[tuple] = _keep_frames(self.dir, self.format.ext, keep_until)
         self._write_index()
 
     @property
@@ -151,26 +266,11 @@ class SnapshotWriter:
 
     def write(self, t: float, step: int, arrays: dict):
         """``arrays``: full per-particle numpy arrays (``x`` and the chosen fields), indexed by particle id."""
-        name = self._frame_name() + (".h5" if self.fmt == "xdmf" else ".vtu")
+        name = self._frame_name() + self.format.ext
         data = self._columns(arrays, self.sel)
-        final = self.dir / name
         tmp = self.dir / (name + ".tmp")
-        if self.fmt == "xdmf":
-            import h5py
-            with h5py.File(tmp, "w") as h:
-                h.attrs["time"] = t
-                h.attrs["step"] = step
-                for f, a in data.items():
-                    h.create_dataset(f, data=a)
-        else:
-            import meshio
-            n = len(data["x"])
-            mesh = meshio.Mesh(data["x"], [("vertex", np.arange(n).reshape(-1, 1))],
-                               point_data={f: a for f, a in data.items() if f != "x"})
-            meshio.write(tmp, mesh, file_format="vtu")
-            # VTU has no place for the time that meshio writes: a side file holds it (the .pvd index too)
-            (self.dir / (name + ".json")).write_text(json.dumps({"time": t, "step": step}))
-        os.replace(tmp, final)
+        self.format.write_frame(tmp, name, t, step, data)
+        os.replace(tmp, self.dir / name)
         self.frames.append((t, step, name, None))
         self._write_index()
 
@@ -190,54 +290,12 @@ class SnapshotWriter:
 
     def _write_index(self):
         tmp = self.index.with_suffix(self.index.suffix + ".tmp")
-        tmp.write_text(self._xdmf() if self.fmt == "xdmf" else self._pvd())
+        tmp.write_text(self.format.index(self))
         os.replace(tmp, self.index)
 
     def _frame_name(self) -> str:
         """The next frame's number (frames are numbered on from those kept, whole or in parts)."""
         return f"{len(self.frames):06d}"
-
-    def _pvd(self) -> str:
-        rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="0" file="snapshots/{n}"/>'
-                         for t, _, n, _ in self.frames)
-        return ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
-                f"{rows}\n  </Collection>\n</VTKFile>\n")
-
-    def _xdmf(self) -> str:
-        grids = []
-        for t, _, name, parts in self.frames:
-            if parts is None:
-                grids.append(self._xdmf_grid(f"t{t!r}", t, name, self.count))
-            else:                     # a frame in parts: a spatial collection of one grid per part
-                inner = "".join(self._xdmf_grid(f"t{t!r}p{r}", None, _part_name(name, r), n)
-                                for r, n in enumerate(parts))
-                grids.append(f'   <Grid Name="t{t!r}" GridType="Collection" CollectionType="Spatial">'
-                             f'<Time Value="{t!r}"/>' + inner + "</Grid>")
-        return ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
-                '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
-                + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")
-
-    def _xdmf_grid(self, gname: str, t, name: str, n: int) -> str:
-        """One poly-vertex grid of ``n`` particles from the HDF5 file ``snapshots/name`` (with its time, unless it
-        is a part of a frame)."""
-        prec = 8 if self.dtype == np.float64 else 4
-        attrs = []
-        for f in self.fields:
-            if f == "v":
-                attrs.append(f'<Attribute Name="v" AttributeType="Vector" Center="Node"><DataItem '
-                             f'Dimensions="{n} 3" NumberType="Float" Precision="{prec}" Format="HDF">'
-                             f'snapshots/{name}:/v</DataItem></Attribute>')
-            else:
-                nt, pr = ("Int", 4) if f in ("kind", "surface", "active") else ("Float", prec)
-                attrs.append(f'<Attribute Name="{f}" AttributeType="Scalar" Center="Node"><DataItem '
-                             f'Dimensions="{n}" NumberType="{nt}" Precision="{pr}" Format="HDF">'
-                             f'snapshots/{name}:/{f}</DataItem></Attribute>')
-        time = f'<Time Value="{t!r}"/>' if t is not None else ""
-        return (f'   <Grid Name="{gname}" GridType="Uniform">{time}'
-                f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>'
-                f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" NumberType="Float" '
-                f'Precision="{prec}" Format="HDF">snapshots/{name}:/x</DataItem></Geometry>'
-                + "".join(attrs) + "</Grid>")
 
 
 class PartSnapshotWriter(SnapshotWriter):
@@ -259,7 +317,7 @@ class PartSnapshotWriter(SnapshotWriter):
         else:
             self.dir = Path(run_dir) / "snapshots"
             self.index = Path(run_dir) / "snapshots.xdmf"
-            self.fmt, self.fields = "xdmf", list(fields)
+            self.fmt, self.format, self.fields = "xdmf", SNAPSHOT_FORMATS["xdmf"], list(fields)
             self.dtype = np.float64 if precision == "f64" else np.float32
             self.sel = np.nonzero(np.isin(kind, self.codes))[0]
         self.frames = comm.bcast(self.frames if comm.rank == 0 else None)   # after rank 0's clean-up
@@ -333,46 +391,20 @@ def _keep_frames(d: Path, ext: str, keep_until) -> list:
 
 
 def _frame_time(path: Path) -> tuple[float, int]:
-    if path.suffix == ".h5":
-        import h5py
-        with h5py.File(path, "r") as h:
-            return float(h.attrs["time"]), int(h.attrs["step"])
-    meta = json.loads(path.with_name(path.name + ".json").read_text())
-    return float(meta["time"]), int(meta["step"])
+    return _format_of(path).frame_time(path)
 
 
 def list_snapshots(run_dir: Path) -> list[tuple[float, Path]]:
     """(time, file) of every snapshot frame of a run folder, in time order (a frame in parts: its part 0, which
     ``read_snapshot`` reads with the others)."""
     d = Path(run_dir) / "snapshots"
-    files = [p for p in sorted(d.glob("*.h5")) if not _is_part(p) or p.name.split(".")[1] == "p0000"]
-    files += sorted(d.glob("*.vtu"))
+    files = []
+    for f in SNAPSHOT_FORMATS.values():
+        files += [p for p in sorted(d.glob("*" + f.ext)) if not _is_part(p) or p.name.split(".")[1] == "p0000"]
     return sorted((_frame_time(p)[0], p) for p in files)
 
 
 def read_snapshot(path: Path) -> dict:
     """All arrays of one frame (positions ``x`` always (N, 3), z up)."""
     path = Path(path)
-    if path.suffix == ".h5" and _is_part(path):          # a frame in parts: all of them, in global order
-        stem = path.name.split(".")[0]
-        with h5py.File(path, "r") as h:
-            n, t = int(h.attrs["parts"]), float(h.attrs["time"])
-        parts = []
-        for r in range(n):
-            with h5py.File(path.with_name(_part_name(stem, r)), "r") as h:
-                parts.append({k: h[k][...] for k in h.keys()})
-        order = np.argsort(np.concatenate([p["id"] for p in parts]), kind="stable")
-        out = {k: np.concatenate([p[k] for p in parts])[order] for k in parts[0] if k != "id"}
-        out["time"] = t
-        return out
-    if path.suffix == ".h5":
-        with h5py.File(path, "r") as h:
-            out = {k: h[k][...] for k in h.keys()}
-            out["time"] = float(h.attrs["time"])
-            return out
-    import meshio
-    m = meshio.read(path)
-    out = {"x": m.points}
-    out.update({k: np.asarray(v) for k, v in m.point_data.items()})
-    out["time"] = _frame_time(path)[0]
-    return out
+    return _format_of(path).read(path)

@@ -92,6 +92,18 @@ def test_vtu_series_reads_with_meshio(tmp_path):
         assert read_snapshot(out / ds.get("file"))["time"] == pytest.approx(float(ds.get("timestep")))
 
 
+def test_every_snapshot_format_the_case_takes_is_written():
+    """The case key's choices and the writers' registry are the same set (catches a format the schema accepts that
+    no writer handles, or one written but refused by the schema), and a frame's suffix finds its reader."""
+    from taichi_mps.config import SCHEMA
+    from taichi_mps.output import SNAPSHOT_FORMATS, _format_of
+    assert set(SCHEMA["output"]["snapshot_format"][0]) == set(SNAPSHOT_FORMATS)
+    for f in SNAPSHOT_FORMATS.values():
+        assert _format_of(Path("000001" + f.ext)) is f
+    with pytest.raises(ValueError, match="not a snapshot frame"):
+        _format_of(Path("000001.png"))
+
+
 def _not_blank(png: Path):
     import matplotlib.pyplot as plt
     img = plt.imread(png)[..., :3]
