@@ -11,10 +11,10 @@ def init_taichi(arch: str = "cpu", precision: str = "f32", debug: bool = False, 
                 quiet: bool = True, pin_threads: bool | None = None, first_cpu: int = 0) -> str:
     """Initialise Taichi on ``cpu``, ``cuda`` or ``auto`` (CUDA when a CUDA GPU is present, else CPU).
 
-    ``pin_threads`` (None: the environment variable ``TAICHI_MPS_PIN_THREADS=1``): on the CPU with more than one
-    thread, pin the thread pool's workers one to a CPU from the ``first_cpu``-th on (``pin_cpu_workers``): for a
-    run that has its cores to itself.  Returns the arch actually used.  ``cuda`` without a usable GPU raises :class:`ArchError` (Taichi would otherwise
-    fall back to the CPU silently).
+    Returns the arch actually used.  ``cuda`` without a usable GPU raises :class:`ArchError` (Taichi would otherwise
+    fall back to the CPU silently).  ``pin_threads`` (None: the environment variable ``TAICHI_MPS_PIN_THREADS=1``):
+    on the CPU with more than one thread, pin the thread pool's workers one to a CPU from the ``first_cpu``-th on
+    (``pin_cpu_workers``), for a run that has its cores to itself.
     """
     PINNED.clear()
     fp = ti.f64 if precision == "f64" else ti.f32

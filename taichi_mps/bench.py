@@ -258,14 +258,18 @@ def _worker_main():
         sys.exit(1)
 
 
+def config_name(r: dict) -> str:
+    """A configuration's name in the log, table and chart: "cpu x2", "cpu x2 pinned", "cuda"."""
+    return r["arch"] + (f" x{r['threads']}" if r.get("threads") else "") + (" pinned" if r.get("pinned") else "")
+
+
 def run_configs(configs, timeout_s=None, log=print, on_result=None):
     """Run each configuration in a fresh process; returns the list of result dicts (errors as dicts with 'error').
     ``on_result(results)`` is called after each one (the CLI saves the partial results, so a killed bench keeps
     what it measured)."""
     results = []
     for cfg in configs:
-        label = f"{cfg['arch']}" + (f" x{cfg['threads']}" if cfg.get("threads") else "") + (
-            " pinned" if cfg.get("pin") and (cfg.get("threads") or 2) > 1 else "")
+        label = config_name(dict(cfg, pinned=cfg.get("pin") and (cfg.get("threads") or 2) > 1))
         log(f"bench: {label} ({cfg['steps']} steps after {cfg['warmup']} warm-up) ...")
         err = ""
         try:
@@ -322,9 +326,9 @@ def table(results) -> str:
     lines.append("|" + "---|" * len(head))
     for r in results:
         if "error" in r:
-            lines.append(f"| {r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''} | error: {r['error']} |")
+            lines.append(f"| {config_name(r)} | error: {r['error']} |")
             continue
-        name = r["arch"] + (f" x{r['threads']}" if r.get("threads") else "") + (" pinned" if r.get("pinned") else "")
+        name = config_name(r)
         cells = [name, f"{r['step_ms']:.2f}"] + [f"{r['phase_ms'][p]:.2f}" for p in PHASE_SHORT] + [
             f"{r['cg_iterations_per_step']:.1f}", f"{r['cg_iteration_ms']:.3f}", f"{r['cg_bare_iteration_ms']:.3f}",
             f"{r['cg_floor_ms']:.3f}", f"{r['cg_iteration_over_floor']:.2f}",
@@ -343,11 +347,11 @@ def table(results) -> str:
             its = r["cg_iterations_per_step"] * r["cg_bare_iteration_ms"]
             bare = ("one serial kernel" if r.get("cg_serial") else
                     f"its iterations at the bare iteration's price {its:.2f}")
-            lines.append(f"{r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''}: PPE parts per step: "
+            lines.append(f"{config_name(r)}: PPE parts per step: "
                          f"assembly {pp['ppe_assemble']:.2f}, preconditioner setup {pp['ppe_setup']:.2f}, CG "
                          f"{pp['ppe_cg']:.2f} ({bare}), ghosts {pp['ppe_ghosts']:.2f} ms")
     for r in ok:
-        lines.append(f"{r['arch']}{' x' + str(r['threads']) if r.get('threads') else ''}: copy bandwidth "
+        lines.append(f"{config_name(r)}: copy bandwidth "
                      f"{r['copy_bandwidth_GBs']:.0f} GB/s, CG iteration moves {r['cg_iteration_bytes'] / 1e6:.1f} MB"
                      + (f" ({r['preconditioner_bytes'] / 1e6:.1f} MB of them in the {r.get('preconditioner')} cycle)"
                         if r.get("preconditioner_bytes") else "")
@@ -368,8 +372,7 @@ def bar_chart(results, path: Path):
     ok = [r for r in results if "error" not in r]
     if not ok:
         return
-    names = [r["arch"] + (f" x{r['threads']}" if r.get("threads") else "") + (" pinned" if r.get("pinned") else "")
-             for r in ok]
+    names = [config_name(r) for r in ok]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     bottom = np.zeros(len(ok))
     for p, short in PHASE_SHORT.items():
