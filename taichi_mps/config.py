@@ -141,6 +141,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # scans 31 % (2-D) / 42 % (3-D) fewer candidates than cells of the radius: steps 20-25 % faster on the CPU;
         # on an H100 level within 1 % at the paper's size, for 43 B a particle more (docs/performance.md)
         "grid_subdivision": ("int", 0, _NONNEG),
+        # per-particle lists of the neighbours within the reach at x*, read by steps 4-7 instead of the cells
+        # (taichi_mps/neighbour_list.py; bit-identical steps): auto = on the CPU on one process, off on a GPU
+        "neighbour_list": (("auto", "on", "off"), "auto", None),
         # storage of the PPE's off-diagonal weights: the solver's precision ("real"), or f16 (2 B a slot: -17 % memory
         # at the paper's size, 5-9 % faster steps on a card, P1 within the runs' scatter: docs/performance.md); auto =
         # f16 for an f32 run on a GPU, real otherwise (an f64 run asks for accuracy, a CPU has the memory)
@@ -343,6 +346,7 @@ class Case:
     t_end: float
     neighbour_capacity: float
     grid_subdivision: int
+    neighbour_list: str
     matrix_precision: str
     matrix_layout: str
     probe_interval: float

@@ -59,6 +59,7 @@ class NeighbourGrid:
         self.first_nonfinite = ti.field(ti.i32, shape=())   # lowest id of a particle with a non-finite position
         # what the builds of one step saw, read once at its end (solver.step's packed status): newly excluded
         # particles, and the phase and lowest id of the first build that met a non-finite position
+        self.builds = 0        # builds so far: a neighbour list made from the grid knows when it is stale
         self.step_new = ti.field(ti.i32, shape=())
         self.nonfinite_phase = ti.field(ti.i32, shape=())
         self.nonfinite_id = ti.field(ti.i32, shape=())
@@ -198,6 +199,7 @@ class NeighbourGrid:
         launch either way (small scenes are bound by launches: a step builds the grid three times).  ``reset``: first
         clear the step's record (``step_new``, ``nonfinite_*``): the step's first build."""
         self._build(x, active, phase, int(reset))
+        self.builds += 1
         if phase < 0:
             return self.n_newly_excluded[None]
         return None
@@ -222,6 +224,10 @@ class NeighbourGrid:
             raise IndexError(f"rebucket: {len(cells)} cells for {self.N} particles, ids within -1..{self.ncell - 1}")
         self.particle_cell.from_numpy(cells)
         self._rebucket()
+        self.builds += 1
+
+    def ensure(self):
+        """Nothing: the cells are what ``build`` left (neighbour_list.NeighbourList.ensure rebuilds its lists)."""
 
     @ti.func
     def _note_row(self, phase):

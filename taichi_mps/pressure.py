@@ -78,6 +78,7 @@ class PressureSolver:
                  wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None,
                  dist=None, floor: float = 0.0, row_major: bool = False):
         self.s, self.grid, self.ops = state, grid, ops
+        self.nbrs = grid        # the rows' and ghosts' neighbour traversal (the solver may set its lists)
         # the matrix's layout: slot-major (a slot's entries of consecutive rows adjacent: a GPU's threads, one a
         # row, read them coalesced) or row-major (a row's entries adjacent: one core walks a row in one or two
         # cache lines; the serial CG took 25 % less in the best of two CPU profiles, whole steps no less beyond the
@@ -235,6 +236,7 @@ class PressureSolver:
 
     def assemble(self, dt: float, timer=None):
         tm = timer if timer is not None else PhaseTimer()     # disabled: marks nothing
+        self.nbrs.ensure()
         self.div.update()
         if self.serial is not None:
             self._fullest = int(self._assemble_read(dt, self.gamma_for(dt)))
@@ -277,7 +279,7 @@ class PressureSolver:
                 if own:
                     self.walls.assemble_row(i, dt)
                 else:
-                    acc = self.grid.for_each_neighbour(i, self.s.x, self._row_div_term,
+                    acc = self.nbrs.for_each_neighbour(i, self.s.x, self._row_div_term,
                                                        ti.Vector([0.0, 0.0, 0.0], dt=self.s.real))
                     div = self.ops.c_grad * acc[2]
                     dn = (self.s.n[i] - self.ops.n0) / self.ops.n0
@@ -701,14 +703,18 @@ class PressureSolver:
             out = ti.Vector([w * pj, w], dt=self.s.real)
         return out
 
-    @ti.kernel
     def interpolate_ghosts(self):
+        self.nbrs.ensure()
+        self._interpolate_ghosts()
+
+    @ti.kernel
+    def _interpolate_ghosts(self):
         """Ghost pressure: W-weighted mean of fluid/wall neighbour pressures, shifted hydrostatically (with the tank's
         acceleration for a moving tank), clamped >= 0."""
         for g in range(self.N - self.rows):
             i = self.rows + g             # the ghosts follow the PPE rows
             if self.s.active[i]:
-                acc = self.grid.for_each_neighbour(i, self.s.x, self._ghost_term, ti.Vector([0.0, 0.0], dt=self.s.real))
+                acc = self.nbrs.for_each_neighbour(i, self.s.x, self._ghost_term, ti.Vector([0.0, 0.0], dt=self.s.real))
                 pg = 0.0
                 if acc[1] > 0:
                     pg = ti.max(acc[0] / acc[1], 0.0)

@@ -99,6 +99,15 @@ class MPSSolver:
         self.grid = NeighbourGrid(self.dim, self.N, self.particles.domain_lo, self.particles.domain_hi,
                                   max(self.re_pnd, self.re_lap), self.real, serial=serial_cg,
                                   subdiv=case.grid_subdivision or (1 if arch_is_gpu else 2))
+        # steps 4-7's neighbours: per-particle lists built at x* (the CPU on one process: neighbour_list.py), or the
+        # grid's cells
+        self.nlist = None
+        if dist is None and (case.neighbour_list == "on" or (case.neighbour_list == "auto" and not arch_is_gpu)):
+            from .neighbour_list import NeighbourList, lattice_count
+            reach = max(case.re_pnd, case.re_lap)
+            self.nlist = NeighbourList(self.grid, self.state.x, self.state.active, self.N, reach * l0,
+                                       lattice_count(self.dim, reach), case.neighbour_capacity)
+        self.nbrs = self.nlist if self.nlist is not None else self.grid
         self.ops = Operators(self.state, self.re_pnd, self.re_lap, self.n0, self.lat_lap.n0, self.lat_lap.lambda0,
                              case.clamp_negative_pressure)
         self.gradient = GRADIENTS[case.gradient](self.ops)      # step 7's model (taichi_mps/gradient.py)
@@ -136,6 +145,7 @@ class MPSSolver:
                                              solid_staircase(case, self.particles.x[self.n_fluid:])),
                                   dist=dist, floor=case.cg_floor)
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
+        self.ppe.nbrs = self.nbrs           # the rows' and the ghosts' neighbours (the multigrid keeps the grid)
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
             from .shifting import SHIFTINGS
@@ -302,16 +312,26 @@ class MPSSolver:
                 self.state.x[i] += dt * dv
 
     # -- 4. particle number density -----------------------------------------------------------------------------------
-    @ti.kernel
     def pnd(self):
-        """n*_i = sum_{j != i} W(r_ij; re_pnd), eq. (9), for fluid and wall particles."""
+        """n*_i = sum_{j != i} W(r_ij; re_pnd), eq. (9), for fluid and wall particles (on the neighbour lists of
+        these positions, built first when the grid was built since)."""
+        self.nbrs.ensure()
+        self._pnd()
+
+    @ti.kernel
+    def _pnd(self):
         for i in self.state.x:
             if self.state.kind[i] != GHOST and self.state.active[i]:
-                self.state.n[i] = self.grid.for_each_neighbour(i, self.state.x, self.ops.pnd_term, 0.0)
+                self.state.n[i] = self.nbrs.for_each_neighbour(i, self.state.x, self.ops.pnd_term, 0.0)
 
     # -- 5. free-surface detection ------------------------------------------------------------------------------------
-    @ti.kernel
     def detect_surface(self, beta_low: float, beta: float, alpha_f0: float):
+        """Step 5 (``_detect_surface``)."""
+        self.nbrs.ensure()
+        self._detect_surface(beta_low, beta, alpha_f0)
+
+    @ti.kernel
+    def _detect_surface(self, beta_low: float, beta: float, alpha_f0: float):
         """Surface if n* < beta_low n0, or if n* < beta n0 and |F| > alpha |F|0 with F of eq. (10).
 
         Sets the PPE unknown mask: fluid and wall particles that are not surface."""
@@ -325,7 +345,7 @@ class MPSSolver:
                 # F is needed to confirm a candidate (beta_low n0 <= n* < beta n0) and, for the extrapolated surface
                 # pressure, as the normal of every surface particle
                 if ni < beta * self.ops.n0 and (ti.static(self.extrapolate_surface) or ni >= beta_low * self.ops.n0):
-                    F = self.ops.c_grad * self.grid.for_each_neighbour(i, self.state.x, self.ops.asym_term,
+                    F = self.ops.c_grad * self.nbrs.for_each_neighbour(i, self.state.x, self.ops.asym_term,
                                                                        ti.Vector.zero(self.real, self.dim))
                 if ni < beta_low * self.ops.n0:
                     s = 1
@@ -350,6 +370,7 @@ class MPSSolver:
         pair measured from p^_i), for fluid particles.  A model with a floor (eq. (4)'s lowest acting pressure)
         finds it in the same launch on one process; across ranks the ranks' floors are reduced between its loop and
         the gradient's."""
+        self.nbrs.ensure()
         if self.dist is not None and self.gradient.has_floor:
             self._pressure_floor()
             self.gradient.reduce_floor(self.dist.comm)
@@ -381,7 +402,7 @@ class MPSSolver:
             self.gradient.finish_floor()
         for i in self.state.x:
             if self.state.kind[i] == FLUID and self.state.active[i]:
-                gp = self.gradient.grad(i, self.grid)
+                gp = self.gradient.grad(i, self.nbrs)
                 a = -self.inv_rho * self.ops.c_grad * gp
                 self.state.acc[i] = a
                 if ti.static(self.extrapolate_surface):
@@ -492,7 +513,7 @@ class MPSSolver:
         tm.lap("explicit_forces")
         self.predict(dt)                                                                  # 3
         tm.lap("temporary_velocity")
-        self.pnd()                                                                        # 4
+        self.pnd()                                                                        # 4 (the lists of x*)
         tm.lap("pnd")
         self.detect_surface(c.beta_low, c.beta_surface, c.alpha_surface * self.f0)        # 5
         if self.dist is not None:          # across ranks: the halo's values from their owners, and the grid again

@@ -61,7 +61,7 @@ class NeumannRows(FluidEquationRows):
     @ti.func
     def assemble_row(self, i, dt):
         """Row i (an unknown wall particle): off-diagonals, b_i and the diagonal (with the quasi-compressibility)."""
-        acc = self.ppe.grid.for_each_neighbour(i, self.ppe.s.x, self._term, ti.Vector([0.0, 0.0], dt=self.ppe.s.real))
+        acc = self.ppe.nbrs.for_each_neighbour(i, self.ppe.s.x, self._term, ti.Vector([0.0, 0.0], dt=self.ppe.s.real))
         self.ppe.b[i] = acc[1]
         self.ppe.diag[i] = acc[0] + self.ppe.rho * self.ppe.alpha_c / (self.ppe.ops.c_lap * dt * dt)
 
