@@ -52,9 +52,6 @@ class NeighbourList:
             from taichi.lang import impl
             impl.get_runtime().clear_compiled_functions()
 
-    def nbytes(self) -> int:
-        return 4 * self.N * (self.K + 1)
-
     # -- build -----------------------------------------------------------------------------------------------------
     @ti.func
     def _append(self, i, j, xij, r, k):
