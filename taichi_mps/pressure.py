@@ -201,20 +201,21 @@ class PressureSolver:
         unknown, else return W_ij p_j, the known Dirichlet value moved to the right-hand side."""
         w = weight(r, self.ops.re_lap)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
-        if j < self.rows:                # j is fluid or wall (ghosts come after the rows)
+        # the entry is stored only for j within re: storing every candidate's (the count moved only for those
+        # within) took the card's assembly from 1.0 to 2.0 ms at the paper's size (scattered slot writes,
+        # docs/performance.md, "Branches in the neighbour loops"); on the CPU the neighbour lists hold only
+        # particles within the reach, so the branch is one the CPU predicts
+        if w > 0 and j < self.rows:      # j is fluid or wall (ghosts come after the rows)
             if self.unknown[j]:
                 # the diagonal sums the stored (possibly f16-rounded) weights: A stays symmetric and diagonally
                 # dominant, hence definite, whatever the storage precision
                 wq = self.stored_weight(w)
                 out[0] = wq
-                # the entry goes into the next free slot whether or not j is within re (W = 0 beyond it), and
-                # the count moves only if it is: no branch on r, which the CPU cannot predict once the lattice has
-                # mixed (operators.weight); a slot past cnt is never read
                 k = self.cnt[i]
                 if k < self.K:               # a fuller row is reported by max_row > K after the assembly
                     self.col[k, i] = j
                     self.val[k, i] = ti.cast(-wq, self.vtype)
-                self.cnt[i] = k + ti.select(w > 0, 1, 0)
+                self.cnt[i] = k + 1
             else:
                 out[0] = w
                 out[1] = w * self.s.p[j]

@@ -39,9 +39,9 @@ class NeumannRows(FluidEquationRows):
     @ti.func
     def _term(self, i, j, xij, r):
         """Diagonal weight and right-hand side of fluid neighbour j; stores the off-diagonal if j is an unknown."""
-        w = weight(r, self.ppe.ops.re_lap)   # 0 beyond re_lap: no branch on r (operators.weight)
+        w = weight(r, self.ppe.ops.re_lap)
         out = ti.Vector([0.0, 0.0], dt=self.ppe.s.real)
-        if j < self.ppe.rows and self.ppe.s.kind[j] == FLUID:
+        if w > 0 and j < self.ppe.rows and self.ppe.s.kind[j] == FLUID:   # stored only within re (pressure.py)
             h = self.ppe.rho * self.ppe.g * xij[self.ppe.s.dim - 1]
             if ti.static(self.ppe.moving_tank):   # the wall's acceleration midway between the two
                 h += self.ppe.rho * self.ppe.frame.acceleration_at(self.ppe.s.x[i] + 0.5 * xij).dot(xij)
@@ -49,11 +49,11 @@ class NeumannRows(FluidEquationRows):
             if self.ppe.unknown[j]:
                 wq = self.ppe.stored_weight(w)
                 out[0] = wq
-                k = self.ppe.cnt[i]               # the slot is written, the count moves if W > 0 (pressure.py)
+                k = self.ppe.cnt[i]
                 if k < self.ppe.K:                # a fuller row is reported by max_row > K after the assembly
                     self.ppe.col[k, i] = j
                     self.ppe.val[k, i] = ti.cast(-wq, self.ppe.vtype)
-                self.ppe.cnt[i] = k + ti.select(w > 0, 1, 0)
+                self.ppe.cnt[i] = k + 1
             else:
                 out[1] += w * self.ppe.s.p[j]     # a surface neighbour's Dirichlet value
         return out
