@@ -128,6 +128,13 @@ still3d_with() {
 }
 
 case $part in
+s49)  # (~5 min) after s48: this tree (the PPE slot stored only within re again) against .old.tgz (e5228d3) in bench
+      # at the paper's size taking turns, then today's default against "SP" in bench, then 3-D still water with SP
+  w=$out/s49; mkdir -p $w; unpack_old
+  bench3d_turns $w
+  bench_default_and SP $SP
+  still3d_with SP $SP
+  ;;
 s48)  # (~6 min) issue #15's "SP" at the paper's size with the wall sensors to 1.4 s (its run folder straight under
       # $out), then issue #16's branch-free neighbour tasks (this tree) against the code before them (.old.tgz:
       # e5228d3's package) in bench at the paper's size, taking turns
