@@ -128,10 +128,10 @@ still3d_with() {
 }
 
 case $part in
-s49)  # (~5 min) after s48: this tree (the PPE slot stored only within re again) against .old.tgz (e5228d3) in bench
-      # at the paper's size taking turns, then today's default against "SP" in bench, then 3-D still water with SP
-  w=$out/s49; mkdir -p $w; unpack_old
-  bench3d_turns $w
+s49)  # (~3 min) after s48: today's default (the PPE slot stored only within re again; s48 gave e5228d3 13.7-14.1
+      # ms a step, the slot stored for every candidate 15.3-15.4) against "SP" in bench at the paper's size, then
+      # 3-D still water with SP.  No .old.tgz: with s48's raw files the tree and the wheels fill the 64 MiB
+  w=$out/s49; mkdir -p $w
   bench_default_and SP $SP
   still3d_with SP $SP
   ;;
