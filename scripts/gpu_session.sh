@@ -128,6 +128,11 @@ still3d_with() {
 }
 
 case $part in
+s50)  # (~2 min) the paper's dam break with the wall sensors to 1.4 s with today's defaults and this session's code
+      # (wall s per simulated s, P1 and the low sensors), its run folder straight under $out
+  sensors_with 200 $out/sensors-0.01-default $out/run-sensors-0.01-default.txt
+  rm -f $out/sensors-0.01-default/steps.h5
+  ;;
 s49)  # (~3 min) after s48: today's default (the PPE slot stored only within re again; s48 gave e5228d3 13.7-14.1
       # ms a step, the slot stored for every candidate 15.3-15.4) against "SP" in bench at the paper's size, then
       # 3-D still water with SP.  No .old.tgz: with s48's raw files the tree and the wheels fill the 64 MiB
