@@ -23,8 +23,44 @@ import taichi as ti
 from .scan import CHUNK as SCAN_CHUNK, add_offsets, scan_chunks, scan_totals, totals_size
 
 
+@ti.func
+def combine(acc, task: ti.template(), i, j, xij, r, op: ti.template()):
+    """One neighbour j of i into a reduction's accumulator: op 0 sums ``task(i, j, x_ij, r)``, op 1 takes its
+    minimum, op 2 folds, ``acc = task(i, j, x_ij, r, acc)`` (the grid's cells and the neighbour lists alike)."""
+    out = acc
+    if ti.static(op == 0):
+        out += task(i, j, xij, r)
+    elif ti.static(op == 2):
+        out = task(i, j, xij, r, acc)
+    else:
+        out = ti.min(acc, task(i, j, xij, r))
+    return out
+
+
+class NeighbourReductions:
+    """The reductions over a particle's neighbours, from the traversal's ``reduce_neighbours(i, x, task, init, op)``
+    (op as in ``combine``): NeighbourGrid's over the cells, neighbour_list.NeighbourList's over its lists."""
+
+    @ti.func
+    def for_each_neighbour(self, i, x: ti.template(), task: ti.template(), init):
+        """Sum of ``task(i, j, x_ij, r)`` over the neighbours j != i (x_ij = x_j - x_i); the task makes the radius
+        cut (its kernel is 0 beyond its effective radius)."""
+        return self.reduce_neighbours(i, x, task, init, 0)
+
+    @ti.func
+    def min_over_neighbours(self, i, x: ti.template(), task: ti.template(), init):
+        """Minimum of ``task(i, j, x_ij, r)`` over the neighbours (same traversal as ``for_each_neighbour``)."""
+        return self.reduce_neighbours(i, x, task, init, 1)
+
+    @ti.func
+    def fold_neighbours(self, i, x: ti.template(), task: ti.template(), init):
+        """``acc = task(i, j, x_ij, r, acc)`` over the neighbours, from ``init`` (same traversal as
+        ``for_each_neighbour``): several sums and minima in one pass."""
+        return self.reduce_neighbours(i, x, task, init, 2)
+
+
 @ti.data_oriented
-class NeighbourGrid:
+class NeighbourGrid(NeighbourReductions):
     def __init__(self, dim: int, N: int, domain_lo, domain_hi, reach: float, real=ti.f32, serial: bool = False,
                  subdiv: int = 1):
         """``reach``: the largest radius a traversal must find; ``subdiv``: cells per reach along each axis.
@@ -319,27 +355,8 @@ class NeighbourGrid:
         return self._traverse(-1, pt, x, task, init, 0, True)
 
     @ti.func
-    def for_each_neighbour(self, i, x: ti.template(), task: ti.template(), init):
-        return self.reduce_neighbours(i, x, task, init, 0)
-
-    @ti.func
-    def min_over_neighbours(self, i, x: ti.template(), task: ti.template(), init):
-        """Minimum of ``task(i, j, x_ij, r)`` over the neighbours (same traversal as ``for_each_neighbour``)."""
-        return self.reduce_neighbours(i, x, task, init, 1)
-
-    @ti.func
-    def fold_neighbours(self, i, x: ti.template(), task: ti.template(), init):
-        """``acc = task(i, j, x_ij, r, acc)`` over the neighbours, from ``init`` (same traversal as
-        ``for_each_neighbour``): several sums and minima in one pass."""
-        return self.reduce_neighbours(i, x, task, init, 2)
-
-    @ti.func
     def reduce_neighbours(self, i, x: ti.template(), task: ti.template(), init, op: ti.template()):
-        """Sum (op 0) or minimum (op 1) of ``task(i, j, x_ij, r)`` over every j != i in the cells within the reach of i,
-        where x_ij = x_j - x_i; op 2 folds, ``acc = task(i, j, x_ij, r, acc)``.
-
-        The task is responsible for the radius cut (its kernel is 0 beyond its effective radius).
-        """
+        """``combine`` of every j != i in the cells within the reach of i, where x_ij = x_j - x_i."""
         return self._traverse(i, x[i], x, task, init, op, False)
 
     @ti.func
@@ -373,11 +390,5 @@ class NeighbourGrid:
                         acc += task(j, d, d.norm())
                     elif j != i:
                         xij = x[j] - pt
-                        r = xij.norm()
-                        if ti.static(op == 0):
-                            acc += task(i, j, xij, r)
-                        elif ti.static(op == 2):
-                            acc = task(i, j, xij, r, acc)
-                        else:
-                            acc = ti.min(acc, task(i, j, xij, r))
+                        acc = combine(acc, task, i, j, xij, xij.norm(), op)
         return acc

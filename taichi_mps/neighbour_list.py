@@ -22,10 +22,11 @@ import numpy as np
 import taichi as ti
 
 from . import fieldtree
+from .grid import NeighbourReductions, combine
 
 
 @ti.data_oriented
-class NeighbourList:
+class NeighbourList(NeighbourReductions):
     REGROW = 1.15          # a regrowth gives every particle 1.15 x the fullest list's neighbours
 
     def __init__(self, grid, x, active, N: int, reach: float, lattice_count: int, capacity: float = 1.6):
@@ -89,35 +90,17 @@ class NeighbourList:
         if self.built != self.grid.builds:
             self.build()
 
-    # -- traversal: the grid's interface (grid.NeighbourGrid), over the list -------------------------------------------
-    @ti.func
-    def for_each_neighbour(self, i, x: ti.template(), task: ti.template(), init):
-        return self.reduce_neighbours(i, x, task, init, 0)
-
-    @ti.func
-    def min_over_neighbours(self, i, x: ti.template(), task: ti.template(), init):
-        return self.reduce_neighbours(i, x, task, init, 1)
-
-    @ti.func
-    def fold_neighbours(self, i, x: ti.template(), task: ti.template(), init):
-        return self.reduce_neighbours(i, x, task, init, 2)
-
+    # -- traversal: the grid's interface (grid.NeighbourReductions), over the list --------------------------------
     @ti.func
     def reduce_neighbours(self, i, x: ti.template(), task: ti.template(), init, op: ti.template()):
-        """As NeighbourGrid.reduce_neighbours, over i's list (the ids within the reach at the build's positions,
-        in the grid's order; i itself is not in it)."""
+        """As NeighbourGrid.reduce_neighbours (grid.combine of each neighbour), over i's list (the ids within the
+        reach at the build's positions, in the grid's order; i itself is not in it)."""
         acc = init
         xi = x[i]
         for k in range(self.cnt[i]):
             j = self.nbr[i, k]
             xij = x[j] - xi
-            r = xij.norm()
-            if ti.static(op == 0):
-                acc += task(i, j, xij, r)
-            elif ti.static(op == 2):
-                acc = task(i, j, xij, r, acc)
-            else:
-                acc = ti.min(acc, task(i, j, xij, r))
+            acc = combine(acc, task, i, j, xij, xij.norm(), op)
         return acc
 
 

@@ -54,16 +54,24 @@ def kernel_mean(dim: int, re: float, l0: float) -> float:
     return float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(r)) / l0 ** dim)
 
 
-@ti.data_oriented
-class PressureProbes:
-    """``pressure`` probes, all sampled in one pass over the particles (one kernel, one read for all of them): each
-    one's point c (3), face normal n (3), half face, radius and fit (``_spec``); its sums: count, sum p, sum d (D),
-    sum d p (D), sum d d^T (D x D), d = x - c (``_fit``); its reading (``_read``)."""
+class _Reader:
+    """What every kind's reader holds: its ProbeSet ``ps`` (the shared helpers), its probes in the case's order,
+    and the solver's state, grid and ranks' reducer."""
 
     def __init__(self, ps, probes):
         self.ps, self.probes = ps, list(probes)
         self.solver, self.s, self.grid, self.comm = ps.solver, ps.s, ps.grid, ps.comm
         self.dim, self.l0 = ps.dim, ps.l0
+
+
+@ti.data_oriented
+class PressureProbes(_Reader):
+    """``pressure`` probes, all sampled in one pass over the particles (one kernel, one read for all of them): each
+    one's point c (3), face normal n (3), half face, radius and fit (``_spec``); its sums: count, sum p, sum d (D),
+    sum d p (D), sum d d^T (D x D), d = x - c (``_fit``); its reading (``_read``)."""
+
+    def __init__(self, ps, probes):
+        super().__init__(ps, probes)
         self._n_pressure = max(1, len(self.probes))
         self._spec = ti.field(ti.f64, shape=(self._n_pressure, 9))
         self._fit = ti.field(ti.f64, shape=(self._n_pressure, 2 + 2 * self.dim + self.dim * self.dim))
@@ -158,14 +166,12 @@ class PressureProbes:
 
 
 @ti.data_oriented
-class WaveGauges:
+class WaveGauges(_Reader):
     """``wave_gauge`` probes: ``method = "fraction"`` (the fluid fraction at column points l0/4 apart, from the
     gauge's foot to the domain's top) or ``"highest"``."""
 
     def __init__(self, ps, probes):
-        self.ps, self.probes = ps, list(probes)
-        self.solver, self.s, self.grid, self.comm = ps.solver, ps.s, ps.grid, ps.comm
-        self.dim, self.l0 = ps.dim, ps.l0
+        super().__init__(ps, probes)
         self._max = ti.field(ti.f64, shape=())
         self.dz = 0.25 * self.l0
         top = float(self.grid.lo[-1]) + self.grid.shape[-1] * self.grid.h
@@ -254,13 +260,11 @@ class WaveGauges:
 
 
 @ti.data_oriented
-class FrontProbes:
+class FrontProbes(_Reader):
     """``front`` probes, measured from the (moving, turning) upstream wall along the tank's axis."""
 
     def __init__(self, ps, probes):
-        self.ps, self.probes = ps, list(probes)
-        self.solver, self.s, self.grid, self.comm = ps.solver, ps.s, ps.grid, ps.comm
-        self.dim, self.l0 = ps.dim, ps.l0
+        super().__init__(ps, probes)
         self._imax = ti.field(ti.i32, shape=())       # f32 bits of the front's distance (_front)
 
     def read(self, R) -> list:
