@@ -130,6 +130,23 @@ still3d_with() {
 }
 
 case $part in
+s58)  # (~7 min) tenth session: the CUDA tests with steps taken again (numerics.reject_courant) and the PPE's
+      # Laplacian option; bench at the paper's size taking turns, rejection on (the default) and off (its backup's
+      # cost a step); the paper's dam break with the wall sensors to 1.4 s with the defaults (steps rejected, bytes
+      # a particle) and with Khayyer & Gotoh's higher-order Laplacian (numerics.laplacian = "hl")
+  w=$out/s58; mkdir -p $w
+  cuda_test 240; cp "$out/test_cuda.txt" $w/ 2>/dev/null; pack
+  for k in 1 2; do
+    for code in on off; do
+      set=""; [ $code = off ] && set="--set numerics.reject_courant=0"
+      timeout 45 python3 -m taichi_mps bench dambreak --l0 0.01 --archs cuda --steps 10 --warmup 2 \
+        --cg-iters 10 $set --out $w/bench3d-$code-$k 2>&1 | grep -v "^\[Taichi\]" | tail -6 | tee -a $w/bench3d-$code.txt
+      pack
+    done
+  done
+  sensors_with 150 $w/sensors-default $w/run-sensors-default.txt; rm -f $w/sensors-default/steps.h5; pack
+  sensors_with 150 $w/sensors-hl $w/run-sensors-hl.txt --set numerics.laplacian=hl; rm -f $w/sensors-hl/steps.h5; pack
+  ;;
 s57)  # (~1.5 min) the PPE assembly's count of unknowns and fullest row through per-warp partials (this tree) against
       # 0-D atomics in the rows' loop (.overlay.tgz: the pressure.py before): bench at the paper's size, new then old
       # (its table's "fullest row" checks the partials on the card).  Ran once (docs/gpu/2026-12-24-h200-s57/): no

@@ -69,6 +69,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "courant": ("float", 0.0, _NONNEG),
         "adaptive_dt": ("bool", True, None),      # shrink dt so that max|u| dt / l0 <= courant
         "max_courant": ("float", 1.0, _POS),      # hard stop above this Courant number
+        # a step whose Courant number after its update exceeds this is taken again from its start with a shorter
+        # dt (taichi_mps/rejection.py); -1 = auto: 2 x courant; 0 = never (no backup of the fluid is kept)
+        "reject_courant": ("float", -1.0, None),
         "re_pnd": ("float", 0.0, _NONNEG),        # effective radius / l0 for PND, gradient, divergence, surface
         "re_lap": ("float", 0.0, _NONNEG),        # effective radius / l0 for the Laplacian (viscosity, PPE)
         # 0 = auto: 3.1 in 2-D (calmer free surface, see docs/method.md), 2.1 in 3-D (32 neighbours instead of 122)
@@ -90,6 +93,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # paper's); "normal" = a fluid row's solid neighbours count only the relative velocity along the wall's
         # normal, which takes the wall lattice's corrugation out of the wall pressure (docs/method.md)
         "wall_divergence": (("lattice", "normal"), "normal", None),
+        # the PPE's Laplacian (taichi_mps/laplacian.py): "eq6" = the paper's eq. (6) with eq. (3)'s kernel; "hl" =
+        # Khayyer & Gotoh's higher-order Laplacian of the same kernel, normalised on the lattice (docs/method.md)
+        "laplacian": (("eq6", "hl"), "eq6", None),
         "clamp_negative_pressure": ("bool", True, None),  # use max(p, 0) in the gradient (suppresses tensile clumping)
         # a negative PPE pressure: "clamp" keeps it in the solve (and clamps it in the gradient); "release" makes
         # its particle a p = 0 Dirichlet row and solves again, up to release_passes times (water holds no tension)
@@ -316,6 +322,7 @@ class Case:
     courant: float
     adaptive_dt: bool
     max_courant: float
+    reject_courant: float
     re_pnd: float
     re_lap: float
     gamma: float
@@ -327,6 +334,7 @@ class Case:
     compressibility: float
     wall_rows: str
     wall_divergence: str
+    laplacian: str
     clamp_negative_pressure: bool
     negative_pressure: str
     release_passes: int
@@ -681,6 +689,13 @@ def resolve(raw: dict, dim: int | None = None) -> Case:
     if nu["shifting"] == "auto":
         nu["shifting"] = AUTO_SHIFTING[dim]
     nu["courant"] = nu["courant"] or AUTO_COURANT[dim]
+    if nu["reject_courant"] == -1.0:
+        nu["reject_courant"] = 2.0 * nu["courant"] if nu["adaptive_dt"] else 0.0
+    elif nu["reject_courant"] != 0.0 and not nu["reject_courant"] > nu["courant"]:
+        raise CaseError(f"numerics.reject_courant: {nu['reject_courant']:g} would reject steps the Courant number "
+                        f"{nu['courant']:g} allows; use a value above numerics.courant (auto: -1), or 0 for never")
+    elif nu["reject_courant"] != 0.0 and not nu["adaptive_dt"]:
+        raise CaseError("numerics.reject_courant: a fixed step (adaptive_dt = false) is never shortened; use 0")
     if nu["gamma_scaling"] == "auto":
         nu["gamma_scaling"] = AUTO_GAMMA_SCALING[dim]
     nu["cg_tol"] = nu["cg_tol"] or AUTO_CG_TOL[nu["precision"]]

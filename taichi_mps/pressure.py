@@ -1,6 +1,7 @@
 """Step 6: the pressure Poisson equation with the mixed source term (seed paper eq. 8), solved by preconditioned CG.
 
-Discretisation.  With the Laplacian model eq. (6), c = 2D / (n0 lambda) and W_ij = W(r_ij; re_lap),
+Discretisation.  With the Laplacian model eq. (6), c = 2D / (n0 lambda) and W_ij = W(r_ij; re_lap) (or the
+weight and constant of ``numerics.laplacian``, taichi_mps/laplacian.py),
 
     c * sum_j W_ij (p_j - p_i) = (1 - gamma) rho/dt <div u*>_i - gamma rho/dt^2 (n*_i - n0)/n0        (8)
 
@@ -76,8 +77,14 @@ class PressureSolver:
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
                  wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None,
-                 dist=None, floor: float = 0.0, row_major: bool = False):
+                 dist=None, floor: float = 0.0, row_major: bool = False, laplacian=None):
         self.s, self.grid, self.ops = state, grid, ops
+        # the rows' Laplacian (numerics.laplacian, taichi_mps/laplacian.py): its weight K(r) and constant c; None =
+        # eq. (6) with the operators' radius and constant
+        if laplacian is None:
+            from .laplacian import KernelLaplacian
+            laplacian = KernelLaplacian(state.dim, None, ops.re_lap, c=ops.c_lap)
+        self.lap = laplacian
         self.nbrs = grid        # the rows' and ghosts' neighbour traversal (the solver may set its lists)
         # the matrix's layout: slot-major (a slot's entries of consecutive rows adjacent: a GPU's threads, one a
         # row, read them coalesced) or row-major (a row's entries adjacent: one core walks a row in one or two
@@ -199,7 +206,7 @@ class PressureSolver:
     def _lap_row_term(self, i, j, xij, r):
         """Assembly task: diagonal weight of j (unknown or surface, never ghost); store the off-diagonal if j is an
         unknown, else return W_ij p_j, the known Dirichlet value moved to the right-hand side."""
-        w = weight(r, self.ops.re_lap)
+        w = self.lap.weight(r)
         out = ti.Vector([0.0, 0.0], dt=self.s.real)
         # the entry is stored only for j within re: storing every candidate's (the count moved only for those
         # within) took the card's assembly from 1.0 to 2.0 ms at the paper's size (scattered slot writes,
@@ -287,8 +294,8 @@ class PressureSolver:
                     if ti.static(self.deficit_cap < 1.0):     # numerics.pnd_deficit_cap (1 = the paper's eq. 8)
                         dn = ti.max(dn, -self.deficit_cap)
                     rhs = (1.0 - gamma) * self.rho / dt * div - gamma * self.rho / (dt * dt) * dn
-                    self.b[i] = -rhs / self.ops.c_lap + acc[1]      # b_i
-                    self.diag[i] = acc[0] + self.rho * self.alpha_c / (self.ops.c_lap * dt * dt)
+                    self.b[i] = -rhs / self.lap.c + acc[1]      # b_i
+                    self.diag[i] = acc[0] + self.rho * self.alpha_c / (self.lap.c * dt * dt)
                 n = self.cnt[i]
                 ti.atomic_max(self.max_row[None], n)
                 self.cnt[i] = ti.min(n, self.K)

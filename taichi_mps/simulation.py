@@ -321,7 +321,7 @@ class Simulation:
             self.solver.timer.reset()     # phase_time_s, as time_per_step_ms_after_first, leaves the JIT step out
         self.vmax = info.max_speed
         self.ppe_row_max = max(self.ppe_row_max, info.cg.max_row)
-        sl.add(dt, info)
+        sl.add(info.dt, info)          # the step taken: shorter than dt where it was taken again
         if info.cg.reachable > self.case.cg_tol and not sl.warned_reachable and (
                 info.cg.at_floor or not info.cg.converged):
             sl.warned_reachable = True
@@ -331,7 +331,7 @@ class Simulation:
                      f"reach on this system (about {info.cg.reachable:.1g}); {how}"
                      + ("; precision = f64 reaches further" if self.case.precision == "f32" else ""))
         if self.steps_writer:
-            self.steps_writer.append(self.solver.t, [dt, info.cg.iterations, info.cg.residual,
+            self.steps_writer.append(self.solver.t, [info.dt, info.cg.iterations, info.cg.residual,
                                                      float(info.cg.converged), info.max_speed, info.courant])
         self._outputs()
         self._checkpoint()
@@ -475,6 +475,8 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
         "cg_floor": case.cg_floor, "cg_at_floor": steplog.at_floor,
         "dt_min": float(np.min(dts)) if dts else 0.0, "dt_max": float(np.max(dts)) if dts else 0.0,
         "max_courant": float(np.max(courants)) if courants else 0.0,
+        # steps taken again with a shorter dt (numerics.reject_courant, taichi_mps/rejection.py)
+        "steps_rejected": int(getattr(getattr(solver, "rejection", None), "rejected", 0)),
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,
         # the fullest PPE row of the run against the slots allocated per row (numerics.neighbour_capacity)
         "ppe_row_max": int(drv.get("ppe_row_max", 0)), "ppe_row_slots": solver.ppe.K,

@@ -25,6 +25,7 @@ from .arch import check_running
 from .config import Case, inclined_mesh_boxes, near_inclined_faces
 from .geometry import FLUID, GHOST, WALL, build_particles
 from .gradient import GRADIENTS
+from .laplacian import LAPLACIANS
 from .grid import NeighbourGrid
 from .lattice import lattice_constants
 from .operators import Operators
@@ -47,6 +48,7 @@ class StepInfo:
     max_speed: float
     courant: float
     excluded_new: int
+    rejected: int = 0       # attempts of this step rejected before this one (taichi_mps/rejection.py)
 
 
 def solid_staircase(case, x_solid):
@@ -145,9 +147,15 @@ class MPSSolver:
                                   staircase=(None if case.wall_divergence != "normal" else
                                              dist.local_staircase() if dist is not None else
                                              solid_staircase(case, self.particles.x[self.n_fluid:])),
-                                  dist=dist, floor=case.cg_floor)
+                                  dist=dist, floor=case.cg_floor,
+                                  laplacian=LAPLACIANS[case.laplacian](self.dim, l0, self.re_lap))
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.ppe.nbrs = self.nbrs           # the rows' and the ghosts' neighbours (the multigrid keeps the grid)
+        self.rejection = None                # numerics.reject_courant > 0: steps taken again (taichi_mps/rejection.py)
+        self._rejected_courant = 0.0
+        if case.reject_courant > 0 and dist is None:
+            from .rejection import StepRejection
+            self.rejection = StepRejection(self.state, self.n_fluid, case.reject_courant, case.courant)
         self.shifting = None
         if case.shifting != "none":          # only a case that asks for shifting allocates or compiles it
             from .shifting import SHIFTINGS
@@ -497,7 +505,21 @@ class MPSSolver:
         return dt
 
     def step(self, dt: float) -> StepInfo:
-        """Advance by ``dt`` through the paper's eight steps; raises SimulationError on NaN or a blown limit."""
+        """Advance by ``dt`` through the paper's eight steps; raises SimulationError on NaN or a blown limit.  With
+        ``numerics.reject_courant`` a step whose Courant number after the update exceeds it is taken again from its
+        start with a shorter dt (taichi_mps/rejection.py): the returned StepInfo's dt is the one taken."""
+        retries = 0
+        while True:
+            info = self._attempt(dt, retries)
+            if info is not None:
+                info.rejected = retries
+                return info
+            dt = self.rejection.retry_dt(dt, self._rejected_courant)
+            retries += 1
+            self.rejection.rejected += 1
+
+    def _attempt(self, dt: float, retries: int):
+        """One attempt at a step of ``dt`` (``step``); None where the step was rejected and the fluid restored."""
         c, tm = self.case, self.timer
         tm.start()
         if self.motion is not None:
@@ -506,8 +528,11 @@ class MPSSolver:
             self.frame.set(pose)
             self.move_tank(ti.Matrix(pose.R.tolist()), pose.center.tolist(), pose.d.tolist())
         self.grid.build(self.state.x, self.state.active, phase=0, reset=True)             # 1
-        if c.sort_every and self.dist is None and self.step_count % c.sort_every == 0 and self.sort_fluid():
+        if (retries == 0 and c.sort_every and self.dist is None and self.step_count % c.sort_every == 0
+                and self.sort_fluid()):      # (a retry starts from the sorted, saved fluid)
             self.grid.build(self.state.x, self.state.active, phase=0)
+        if self.rejection is not None and retries == 0:
+            self.rejection.save()            # the fluid at the start of the step, for a retry
         if self.shifting is not None:        # 1c. particle shifting at x^n, on this grid (moves by << re)
             self.shifting.shift(self.last_rel_speed * dt)     # Galilean: the speed relative to the tank
         tm.lap("neighbour_search")
@@ -538,6 +563,12 @@ class MPSSolver:
         stats.max_row, stats.unknowns = st["max_row"], st["n_unknown"]
         excluded = st["step_new"]
         vmax = st["max_speed"] if st["max_speed"] < 3.0e38 else math.nan
+        if self.rejection is not None:
+            after = vmax * dt / c.l0 if math.isfinite(stats.residual) else math.nan
+            if self.rejection.rejects(after, excluded, retries):
+                self._rejected_courant = after if math.isfinite(after) else 2.0 * self.rejection.threshold
+                self.rejection.restore()
+                return None
         self.last_vmax = vmax if math.isfinite(vmax) else 0.0
         rel = st["max_rel_speed"]
         self.last_rel_speed = rel if 0 <= rel < 3.0e38 else 0.0

@@ -15,7 +15,6 @@
 import taichi as ti
 
 from .geometry import FLUID
-from .operators import weight
 
 
 @ti.data_oriented
@@ -39,7 +38,7 @@ class NeumannRows(FluidEquationRows):
     @ti.func
     def _term(self, i, j, xij, r):
         """Diagonal weight and right-hand side of fluid neighbour j; stores the off-diagonal if j is an unknown."""
-        w = weight(r, self.ppe.ops.re_lap)
+        w = self.ppe.lap.weight(r)
         out = ti.Vector([0.0, 0.0], dt=self.ppe.s.real)
         if w > 0 and j < self.ppe.rows and self.ppe.s.kind[j] == FLUID:   # stored only within re (pressure.py)
             h = self.ppe.rho * self.ppe.g * xij[self.ppe.s.dim - 1]
@@ -63,7 +62,7 @@ class NeumannRows(FluidEquationRows):
         """Row i (an unknown wall particle): off-diagonals, b_i and the diagonal (with the quasi-compressibility)."""
         acc = self.ppe.nbrs.for_each_neighbour(i, self.ppe.s.x, self._term, ti.Vector([0.0, 0.0], dt=self.ppe.s.real))
         self.ppe.b[i] = acc[1]
-        self.ppe.diag[i] = acc[0] + self.ppe.rho * self.ppe.alpha_c / (self.ppe.ops.c_lap * dt * dt)
+        self.ppe.diag[i] = acc[0] + self.ppe.rho * self.ppe.alpha_c / (self.ppe.lap.c * dt * dt)
 
 
 WALL_ROWS = {"ppe": FluidEquationRows, "neumann": NeumannRows}

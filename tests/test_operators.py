@@ -405,9 +405,11 @@ def test_pnd_deficit_cap_floors_only_the_suction(ti64, dim):
     np.testing.assert_allclose((bh[short] - b0[short]) / K, -0.01, rtol=1e-9)
 
 
-@pytest.mark.parametrize("wall_rows,wall_divergence", [("ppe", "lattice"), ("neumann", "lattice"), ("ppe", "normal")])
+@pytest.mark.parametrize("wall_rows,wall_divergence,laplacian", [("ppe", "lattice", "eq6"), ("neumann", "lattice", "eq6"),
+                                                                  ("ppe", "normal", "eq6"), ("ppe", "normal", "hl"),
+                                                                  ("neumann", "lattice", "hl")])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_divergence):
+def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_divergence, laplacian):
     """The PPE the solver assembles equals eq. (8) assembled here in numpy from the particle positions and
     velocities alone (brute-force neighbours, the kernel written out, n0 and lambda from an explicit lattice sum):
     matrix, diagonal (with the surface neighbours and the quasi-compressibility), and right-hand side (divergence
@@ -418,11 +420,15 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_
     against a wall-wall pair left in, a wrong sign of the hydrostatic shift, or an asymmetric fluid-wall weight.
     With ``wall_divergence = "normal"`` a fluid row's solid neighbours count only the relative velocity along the
     solid's normal (taichi_mps/divergence.py; the normals are tested in test_divergence.py): guards against the
-    projection applied to the wrong particle of the pair or to the wall rows."""
+    projection applied to the wrong particle of the pair or to the wall rows.  With ``laplacian = "hl"`` the rows'
+    weights are Khayyer & Gotoh's W'' - (3 - D) W'/r, taken here by finite differences of eq. (3)'s kernel, with
+    c = 2D / sum K r^2 over the lattice: guards against a wrong derivative, the 2-D term in 3-D (or missing in
+    2-D), eq. (6)'s constant left with the new weights, or the wall rows keeping eq. (6)'s weights."""
     raw = {"geometry": {"tank": [0.6, 0.3, 0.5], "fluid": [{"min": [0.1, 0, 0], "max": [0.5, 0.3, 0.3]}]},
            "numerics": {"l0": 0.05 if dim == 2 else 0.06, "precision": "f64", "re_pnd": 2.1, "re_lap": 3.1,
                         "gamma": 0.2, "gamma_scaling": "step", "compressibility": 1e-7,
-                        "collision_distance": 0.0, "wall_rows": wall_rows, "wall_divergence": wall_divergence}}
+                        "collision_distance": 0.0, "wall_rows": wall_rows, "wall_divergence": wall_divergence,
+                        "laplacian": laplacian}}
     s = MPSSolver(resolve(raw, dim))
     rng = np.random.default_rng(11)
     f = s.particles.kind == FLUID
@@ -461,6 +467,15 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_
     n0_p, n0_l = W(rl, re_p).sum(), W(rl, re_l).sum()
     lam = (W(rl, re_l) * rl ** 2).sum() / n0_l
     c_lap = 2 * dim / (n0_l * lam)
+    if laplacian == "hl":          # K = (W'' - (3 - D) W'/r) re^2 by central differences of W (inside re only)
+        def K(r):
+            h = 1e-4 * re_l
+            rr = np.where(r < re_l, r, 0.5 * re_l)
+            W = lambda q: re_l / (0.85 * q + 0.15 * re_l) - 1.0          # noqa: E731 (no cut: r < re here)
+            d1 = (W(rr + h) - W(rr - h)) / (2 * h)
+            d2 = (W(rr + h) - 2 * W(rr) + W(rr - h)) / h ** 2
+            return np.where(r < re_l, (d2 - (3 - dim) * d1 / rr) * re_l ** 2, 0.0)
+        c_lap = 2 * dim / (K(rl) * rl ** 2).sum()
     d = x[None, :, :] - x[:, None, :]                        # d[i, j] = x_j - x_i
     r = np.linalg.norm(d, axis=2)
     np.fill_diagonal(r, np.inf)
@@ -480,7 +495,7 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_
     rho, gam = c.density, c.gamma
     rhs = (1 - gam) * rho / dt * div - gam * rho / dt ** 2 * (n - n0_p) / n0_p
     idx = np.nonzero(unk[:rows])[0]
-    Wl = W(r, re_l)
+    Wl = W(r, re_l) if laplacian == "eq6" else K(r)
     nonghost = np.arange(s.N) < rows
     A = np.zeros((len(idx), len(idx)))
     b = np.zeros(len(idx))
@@ -509,8 +524,9 @@ def test_ppe_assembly_is_eq8_assembled_independently(ti64, dim, wall_rows, wall_
     assert len(idx) > 20 and surf.sum() > 5 and np.any(kind[idx] != FLUID)   # wall rows are unknowns too
     A_s, b_s, idx_s = _dense_system(s)
     np.testing.assert_array_equal(idx_s, idx)
-    np.testing.assert_allclose(A_s, A, rtol=1e-10, atol=1e-10 * np.abs(A).max())
-    np.testing.assert_allclose(b_s, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+    tol = 1e-10 if laplacian == "eq6" else 1e-6      # hl: the finite differences' own error, about 1e-8
+    np.testing.assert_allclose(A_s, A, rtol=tol, atol=tol * np.abs(A).max())
+    np.testing.assert_allclose(b_s, b, rtol=10 * tol, atol=10 * tol * np.abs(b).max())
     np.testing.assert_allclose(A, A.T, atol=1e-12 * np.abs(A).max())        # symmetric with either wall rows
     assert np.linalg.eigvalsh(A).min() > 0
 
