@@ -130,6 +130,19 @@ still3d_with() {
 }
 
 case $part in
+s59)  # (~7 min) tenth session, after s58: the paper's dam break with the wall sensors to 1.4 s with steps taken
+      # again off / on / off on one card (the backup's cost over a whole run; s58's whole runs had no partner on
+      # their card), then validate's 3-D rolling tank (SPHERIC 10, l0 = 4 mm) with the defaults (issue #18's peaks;
+      # whether its breaking waves make steps be taken again)
+  w=$out/s59; mkdir -p $w
+  for r in off on off2; do
+    set=""; [ $r != on ] && set="--set numerics.reject_courant=0"
+    sensors_with 150 $w/sensors-$r $w/run-sensors-$r.txt $set; rm -f $w/sensors-$r/steps.h5; pack
+  done
+  timeout 300 python3 -m taichi_mps validate --tier full --only rolling-tank-3d --arch cuda --out $w/val-roll3d 2>&1 \
+    | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-roll3d.txt
+  find $w/val-roll3d -name steps.h5 -delete; pack
+  ;;
 s58)  # (~7 min) tenth session: the CUDA tests with steps taken again (numerics.reject_courant) and the PPE's
       # Laplacian option; bench at the paper's size taking turns, rejection on (the default) and off (its backup's
       # cost a step); the paper's dam break with the wall sensors to 1.4 s with the defaults (steps rejected, bytes
