@@ -130,6 +130,17 @@ still3d_with() {
 }
 
 case $part in
+s60)  # (~5 min) tenth session: the paper's second case, 3-D sloshing under surge at its l0 = 5 mm (0.68 M
+      # particles) to t = 4.8 s, with the defaults (steps taken again) and with reject_courant = 0, on one card:
+      # stability at the paper's own size, and whether its impacts make steps be taken again
+  w=$out/s60; mkdir -p $w
+  for r in on off; do
+    set=""; [ $r = off ] && set="--set numerics.reject_courant=0"
+    timeout 220 python3 -m taichi_mps sloshing --dim 3 --arch cuda --l0 0.005 --t-end 4.8 $set \
+      --out $w/slosh3d-$r --quiet 2>&1 | tail -6 | tee $w/run-slosh3d-$r.txt
+    rm -f $w/slosh3d-$r/steps.h5; pack
+  done
+  ;;
 s59)  # (~7 min) tenth session, after s58: the paper's dam break with the wall sensors to 1.4 s with steps taken
       # again off / on / off on one card (the backup's cost over a whole run; s58's whole runs had no partner on
       # their card), then validate's 3-D rolling tank (SPHERIC 10, l0 = 4 mm) with the defaults (issue #18's peaks;
