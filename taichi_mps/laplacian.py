@@ -22,7 +22,7 @@ sum_j K x_ij x_ij^T = (sum_j K r^2 / D) I by the lattice's symmetry, so c = 2D /
   not zero at re: a neighbour that crosses re changes its row by K(re), as with K&G's kernel.
 
 The viscous term keeps eq. (6) (``Operators.lap_v_term``): the option is the PPE's.  Measured effect in
-docs/method.md ("Impact loads", the Laplacian).
+docs/method.md ("The PPE's Laplacian: Khayyer & Gotoh's higher-order form").
 """
 from __future__ import annotations
 
@@ -108,7 +108,8 @@ LAPLACIANS = {"eq6": KernelLaplacian, "hl": HigherOrderLaplacian}
 
 
 def lattice_laplacian_check(lap, dim: int) -> float:
-    """c sum_j K(r_j) x_j^2 / 2 on the lattice: 1 for a Laplacian exact on x^2 / 2 (a sanity value)."""
+    """The Laplacian of phi = x^2 / 2 on the ideal lattice, c sum_j K(r_j) x_j^2 / 2: 1 when c normalises K
+    (tests/test_lattice.py)."""
     tot = 0.0
     for idx, q in _offsets(dim, lap.re / lap.l0):
         r = q * lap.l0

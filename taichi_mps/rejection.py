@@ -15,8 +15,9 @@ courant / (that Courant number) and at most by 1/2, up to ``MAX_RETRIES`` times.
 pressure (the CG's warm start) are cleared for the retry: they are the rejected step's.  Not on several ranks yet
 (their halos and migrations would need restoring too).
 
-Cost: two fields the size of the fluid (positions and velocities), 6 (2-D) or 6 x 4 B (3-D, f32) a fluid particle,
-and one copy of them a step.  A run in which no step is rejected is bit-identical to one without (tested).
+Cost: two fields the size of the fluid (positions and velocities), 2 D x 4 B a fluid particle in f32 (16 B in 2-D,
+24 B in 3-D: 15 B a particle at the paper's 3-D size), and one copy of them a step (not measurable on a card:
+docs/performance.md, "Steps taken again, on a card").  A run in which no step is rejected is bit-identical to one without (tested).
 ``reject_courant = 0`` turns it off and allocates nothing.
 """
 import taichi as ti

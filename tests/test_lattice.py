@@ -50,3 +50,22 @@ def test_2d_re40_count_and_f0():
     f = (1.0 * W(1, re) + 2 * (1 / math.sqrt(2)) * W(math.sqrt(2), re) + 1.0 * W(2, re))
     c21 = lattice_constants(2, 1.0, re)
     assert c21.f0 == pytest.approx(2 / c21.n0 * f, rel=1e-12)
+
+
+@pytest.mark.parametrize("dim,q", [(2, 3.1), (3, 2.1), (2, 2.1), (3, 3.1)])
+def test_ppe_laplacians_are_exact_on_a_quadratic_on_the_lattice(dim, q):
+    """Both PPE Laplacians (numerics.laplacian) give lap(x^2 / 2) = 1 on the ideal lattice: their constant c
+    normalises their weight.  Catches HL left with eq. (6)'s constant, a wrong 2-D term, or a lattice sum over the
+    wrong radius.  And eq. (6)'s c is the operators' 2D / (n0 lambda)."""
+    from taichi_mps.laplacian import HigherOrderLaplacian, KernelLaplacian, hl_weight, lattice_laplacian_check
+    l0 = 0.01
+    eq6, hl = KernelLaplacian(dim, l0, q * l0), HigherOrderLaplacian(dim, l0, q * l0)
+    assert lattice_laplacian_check(eq6, dim) == pytest.approx(1.0, rel=1e-12)
+    assert lattice_laplacian_check(hl, dim) == pytest.approx(1.0, rel=1e-12)
+    lat = lattice_constants(dim, l0, q * l0)
+    assert eq6.c == pytest.approx(2 * dim / (lat.n0 * lat.lambda0), rel=1e-14)
+    # HL's weight is not eq. (6)'s, so neither is its constant; and in 2-D it has the W'/r term (it would be the
+    # 3-D weight without it)
+    assert abs(hl.c / eq6.c - 1) > 0.5
+    re = q * l0
+    assert (hl_weight(l0, re, 2) > hl_weight(l0, re, 3)) and hl_weight(re, re, dim) == 0.0
