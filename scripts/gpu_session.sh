@@ -130,6 +130,14 @@ still3d_with() {
 }
 
 case $part in
+s61)  # (~2.5 min) tenth session: issue #15's "C" (eq. 4's gradient, Xu shifting, p = 0 on the surface), which blew up
+      # at the paper's size in 5 of 7 card runs near t = 0.1 s (s32, s41-s43), with steps taken again (the default
+      # since this session): the paper's dam break with the wall sensors to 1.4 s; does a retried step carry it?
+  w=$out/s61; mkdir -p $w
+  sensors_with 170 $w/sensors-C $w/run-sensors-C.txt --set numerics.gradient=sum --set numerics.shifting=xu \
+    --set numerics.surface_pressure=zero
+  rm -f $w/sensors-C/steps.h5; pack
+  ;;
 s60)  # (~5 min) tenth session: the paper's second case, 3-D sloshing under surge at its l0 = 5 mm (0.68 M
       # particles) to t = 4.8 s, with the defaults (steps taken again) and with reject_courant = 0, on one card:
       # stability at the paper's own size, and whether its impacts make steps be taken again
