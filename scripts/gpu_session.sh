@@ -130,6 +130,14 @@ still3d_with() {
 }
 
 case $part in
+s62)  # (~3 min) tenth session, issue #18: validate's 3-D rolling tank (SPHERIC 10, l0 = 4 mm) with issue #15's "SP"
+      # models, which keep the energy the 3-D default's p^ gradient loses before an impact (the default's first
+      # peak: -2.2 SD in three runs)
+  w=$out/s62; mkdir -p $w
+  timeout 260 python3 -m taichi_mps validate --tier full --only rolling-tank-3d --arch cuda $SP --out $w/val-roll3d-SP \
+    2>&1 | grep -v "^\[Taichi\]" | tail -12 | tee $w/val-roll3d-SP.txt
+  find $w -name steps.h5 -delete; pack
+  ;;
 s61)  # (~2.5 min) tenth session: issue #15's "C" (eq. 4's gradient, Xu shifting, p = 0 on the surface), which blew up
       # at the paper's size in 5 of 7 card runs near t = 0.1 s (s32, s41-s43), with steps taken again (the default
       # since this session): the paper's dam break with the wall sensors to 1.4 s; does a retried step carry it?
