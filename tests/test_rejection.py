@@ -45,7 +45,7 @@ def test_steps_within_the_threshold_are_untouched(ti64):
     """Still water at the Courant step: no step is rejected, and the run is bit-identical to one with rejection off
     (the backup only copies).  Catches a restore or a dt change where nothing was rejected."""
     raw = {"geometry": {"tank": [0.4, 0.2, 0.3], "headroom": 0.1, "fluid": [{"min": [0, 0, 0], "max": [0.4, 0.2, 0.2]}]},
-           "numerics": {"l0": 0.02, "precision": "f64"}}
+           "numerics": {"l0": 0.04, "precision": "f64"}}
     on = MPSSolver(resolve(raw, 2))
     off = MPSSolver(resolve({**raw, "numerics": {**raw["numerics"], "reject_courant": 0.0}}, 2))
     for _ in range(15):
