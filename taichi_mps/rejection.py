@@ -12,8 +12,10 @@ after the update, max|u^{n+1}| dt / l0, exceeds ``reject_courant`` (default 2 x 
 fluid's positions and velocities from the start of the step, and takes it again with dt scaled by
 courant / (that Courant number) and at most by 1/2, up to ``MAX_RETRIES`` times.  A step that excluded particles
 (they left the domain) is not taken again.  The extrapolated surface pressure's last acceleration (state.ap) and the
-pressure (the CG's warm start) are cleared for the retry: they are the rejected step's.  Not on several ranks yet
-(their halos and migrations would need restoring too).
+pressure (the CG's warm start) are cleared for the retry: they are the rejected step's.  On several ranks every rank
+decides on the scene's largest Courant number (one allreduce a step) and restores its own zone, halo included: the
+halo was refreshed at the end of the last step, and particles migrate only after a step is accepted
+(parallel/rank.py), so the restored zones fit together as they did at the start of the step.
 
 Cost: two fields the size of the fluid (positions and velocities), 2 D x 4 B a fluid particle in f32 (16 B in 2-D,
 24 B in 3-D: 15 B a particle at the paper's 3-D size), and one copy of them a step (not measurable on a card:

@@ -153,7 +153,7 @@ class MPSSolver:
         self.ppe.nbrs = self.nbrs           # the rows' and the ghosts' neighbours (the multigrid keeps the grid)
         self.rejection = None                # numerics.reject_courant > 0: steps taken again (taichi_mps/rejection.py)
         self._rejected_courant = 0.0
-        if case.reject_courant > 0 and dist is None:
+        if case.reject_courant > 0:
             from .rejection import StepRejection
             self.rejection = StepRejection(self.state, self.n_fluid, case.reject_courant, case.courant)
         self.shifting = None
@@ -504,6 +504,11 @@ class MPSSolver:
                 dt = min(dt, math.sqrt(FORCE_COURANT * l0 / self.last_amax))
         return dt
 
+    @property
+    def steps_rejected(self) -> int:
+        """Steps taken again with a shorter dt so far (taichi_mps/rejection.py)."""
+        return self.rejection.rejected if self.rejection is not None else 0
+
     def step(self, dt: float) -> StepInfo:
         """Advance by ``dt`` through the paper's eight steps; raises SimulationError on NaN or a blown limit.  With
         ``numerics.reject_courant`` a step whose Courant number after the update exceeds it is taken again from its
@@ -565,7 +570,11 @@ class MPSSolver:
         vmax = st["max_speed"] if st["max_speed"] < 3.0e38 else math.nan
         if self.rejection is not None:
             after = vmax * dt / c.l0 if math.isfinite(stats.residual) else math.nan
-            if self.rejection.rejects(after, excluded, retries):
+            gone = excluded
+            if self.dist is not None:        # every rank decides on the scene's largest Courant number
+                a = after if math.isfinite(after) else math.inf
+                after, gone = (float(v) for v in self.dist.comm.allreduce(np.array([a, float(excluded)]), "max"))
+            if self.rejection.rejects(after, gone, retries):
                 self._rejected_courant = after if math.isfinite(after) else 2.0 * self.rejection.threshold
                 self.rejection.restore()
                 return None

@@ -223,6 +223,21 @@ def test_ranks_violent_flow_first_steps(tmp_path, case, n, t_end):
 
 @needs_mpi
 @pytest.mark.slow
+def test_ranks_take_steps_again_as_one_process(tmp_path):
+    """The 2-D dam break's first 0.1 s without the step's cap (numerics.dt = 1): the column's release makes the
+    first free step break the Courant condition (1.34 after it; without steps taken again the run stops at step 3),
+    so it is taken again, shorter.  On 2 ranks every rank must take the one process's decision: the same steps
+    rejected, the same step count, the probes and particles within BOUND.  Catches a rank deciding on its own
+    largest speed (the ranks' dt would split: a hang in the CG's reductions or a wrong step), or a restore that
+    leaves a rank's halo at the rejected step's positions."""
+    res = agree(tmp_path, 2, "dambreak", "--dim", "2", "--t-end", "0.1", "--balance-every", "10",
+                "--set", "numerics.dt=1")
+    check_agreement(res, res["parallel"]["fluid_total"])
+    assert res["steps_rejected"][0] == res["steps_rejected"][1] >= 1, res["steps_rejected"]
+
+
+@needs_mpi
+@pytest.mark.slow
 def test_ranks_moving_tank_carry_their_walls(tmp_path):
     """2-D sloshing (surge of 57.5 mm, 1,106 fluid particles) on 2 ranks over 0.2 s: the walls and ghosts move with
     the tank across the cut and change rank, each taking its reference position in the tank's frame (by global id)

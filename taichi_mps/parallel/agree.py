@@ -81,6 +81,7 @@ def main(argv=None) -> int:
     sim = Simulation(case, run_dir, log=lambda *a: None, comm=comm)
     many = sim.run()
     extra = sim.solver.summary_extra() if comm.size > 1 else {}
+    rejected_many = int(sim.solver.steps_rejected)
     its_many = np.asarray(sim.steplog.cg_its)
     names = ("x", "v", "p", "active")
     end_many = sim.solver.gather_arrays(names) if comm.size > 1 else None
@@ -94,7 +95,9 @@ def main(argv=None) -> int:
     its_one = np.asarray(one_sim.steplog.cg_its)
     out = {"ranks": comm.size, "case": case.name, "dim": case.dim, "l0": case.l0, "t_end": case.t_end,
            "status": [many.status, one.status], "steps": [int(len(its_many)), int(len(its_one))],
-           "parallel": extra, "probes": {}}
+           "parallel": extra, "probes": {},
+           # steps taken again (numerics.reject_courant): every rank must take the one process's decisions
+           "steps_rejected": [rejected_many, int(one_sim.solver.steps_rejected)]}
     n = min(len(its_many), len(its_one))
     out["cg_iterations_max_diff"] = int(np.max(np.abs(its_many[:n] - its_one[:n]))) if n else 0
     out["cg_iterations_mean"] = [float(np.mean(its_many)) if len(its_many) else 0.0,

@@ -191,6 +191,7 @@ class RankSolver:
     def __init__(self, case, comm, balance_every: int | None = None, balance_threshold: float | None = None):
         self.case, self.comm = case, comm
         self.rank, self.size = comm.rank, comm.size
+        self.steps_rejected = 0        # steps taken again (numerics.reject_courant), over local solvers' rebuilds
         self.particles = g = build_particles(case)
         self.N = len(g.kind)
         self.dim = case.dim
@@ -320,9 +321,10 @@ class RankSolver:
             err = str(e)
         self._agree(err)
         loc = self.local
+        self.steps_rejected += info.rejected      # the same on every rank (solver._attempt decides globally)
         vmax, amax, rel = self.comm.allreduce(np.array([info.max_speed, loc.last_amax, loc.last_rel_speed]), "max")
         loc.last_vmax, loc.last_amax, loc.last_rel_speed = float(vmax), float(amax), float(rel)
-        info.max_speed, info.courant = float(vmax), float(vmax) * dt / self.case.l0
+        info.max_speed, info.courant = float(vmax), float(vmax) * info.dt / self.case.l0   # the step taken
         info.cg.max_row = int(self.comm.allreduce(int(info.cg.max_row), "max"))
         info.cg.unknowns = int(self.comm.allreduce(int(info.cg.unknowns)))
         before = self._excluded
