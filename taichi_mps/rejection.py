@@ -20,7 +20,8 @@ halo was refreshed at the end of the last step, and particles migrate only after
 Cost: two fields the size of the fluid (positions and velocities), 2 D x 4 B a fluid particle in f32 (16 B in 2-D,
 24 B in 3-D: 15 B a particle at the paper's 3-D size), and one copy of them a step (not measurable on a card:
 docs/performance.md, "Steps taken again, on a card").  A run in which no step is rejected is bit-identical to one without (tested).
-``reject_courant = 0`` turns it off and allocates nothing.
+``reject_courant = 0`` turns it off and allocates nothing.  ``summary.json``'s ``steps_rejected`` counts the steps
+taken again in this session of a run (a resumed run counts from its resume).
 """
 import taichi as ti
 
