@@ -52,11 +52,9 @@ class KernelLaplacian:
     """``eq6``: see the module's doc."""
     name = "eq6"
 
-    def __init__(self, dim: int, l0: float | None, re: float, c: float | None = None):
-        """``c``: the constant where the caller has it already (else from the lattice of spacing ``l0``)."""
-        self.dim, self.re = int(dim), float(re)
-        self.l0 = None if l0 is None else float(l0)
-        self.c = float(c) if c is not None else self.lattice_c()
+    def __init__(self, dim: int, l0: float, re: float):
+        self.dim, self.l0, self.re = int(dim), float(l0), float(re)
+        self.c = self.lattice_c()
 
     def lattice_c(self) -> float:
         """c = 2D / (n0 lambda), computed as solver.py's lattice constants are (eq. 6 and 7)."""

@@ -77,14 +77,9 @@ class PressureSolver:
                  deficit_cap: float = 1.0, block_partials: bool = False, release_passes: int = 0,
                  preconditioner: str = "jacobi", preconditioner_options: dict | None = None,
                  wall_rows: str = "ppe", wall_divergence: str = "lattice", *, n_fluid: int, staircase=None,
-                 dist=None, floor: float = 0.0, row_major: bool = False, laplacian=None):
+                 dist=None, floor: float = 0.0, row_major: bool = False, laplacian):
         self.s, self.grid, self.ops = state, grid, ops
-        # the rows' Laplacian (numerics.laplacian, taichi_mps/laplacian.py): its weight K(r) and constant c; None =
-        # eq. (6) with the operators' radius and constant
-        if laplacian is None:
-            from .laplacian import KernelLaplacian
-            laplacian = KernelLaplacian(state.dim, None, ops.re_lap, c=ops.c_lap)
-        self.lap = laplacian
+        self.lap = laplacian    # the rows' Laplacian (numerics.laplacian, taichi_mps/laplacian.py): K(r) and c
         self.nbrs = grid        # the rows' and ghosts' neighbour traversal (the solver may set its lists)
         # the matrix's layout: slot-major (a slot's entries of consecutive rows adjacent: a GPU's threads, one a
         # row, read them coalesced) or row-major (a row's entries adjacent: one core walks a row in one or two

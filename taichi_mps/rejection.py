@@ -25,8 +25,6 @@ taken again in this session of a run (a resumed run counts from its resume).
 """
 import taichi as ti
 
-from .geometry import FLUID
-
 MAX_RETRIES = 3
 
 
@@ -50,12 +48,11 @@ class StepRejection:
 
     @ti.kernel
     def restore(self):
-        for i in range(self.nf):
-            if self.s.kind[i] == FLUID:
-                self.s.x[i] = self.x[i]
-                self.s.v[i] = self.v[i]
-                if ti.static(self.has_ap):
-                    self.s.ap[i] = ti.Vector.zero(self.s.real, self.s.dim)
+        for i in range(self.nf):             # the fluid's ids (solver.sort_fluid keeps them first)
+            self.s.x[i] = self.x[i]
+            self.s.v[i] = self.v[i]
+            if ti.static(self.has_ap):
+                self.s.ap[i] = ti.Vector.zero(self.s.real, self.s.dim)
         for i in range(self.s.N):            # the CG's warm start: the rejected step's (or non-finite) pressure
             self.s.p[i] = 0.0
 

@@ -476,7 +476,7 @@ def make_summary(case, solver, arch, status, message, t_end, steplog: StepLog, d
         "dt_min": float(np.min(dts)) if dts else 0.0, "dt_max": float(np.max(dts)) if dts else 0.0,
         "max_courant": float(np.max(courants)) if courants else 0.0,
         # steps taken again with a shorter dt (numerics.reject_courant, taichi_mps/rejection.py)
-        "steps_rejected": int(getattr(solver, "steps_rejected", 0)),
+        "steps_rejected": int(solver.steps_rejected),
         "n0": solver.n0, "lambda0": solver.lat_lap.lambda0,
         # the fullest PPE row of the run against the slots allocated per row (numerics.neighbour_capacity)
         "ppe_row_max": int(drv.get("ppe_row_max", 0)), "ppe_row_slots": solver.ppe.K,

@@ -152,7 +152,6 @@ class MPSSolver:
         self.ppe.defer_checks = True        # step() reads max_row and the unknown count with its packed status
         self.ppe.nbrs = self.nbrs           # the rows' and the ghosts' neighbours (the multigrid keeps the grid)
         self.rejection = None                # numerics.reject_courant > 0: steps taken again (taichi_mps/rejection.py)
-        self._rejected_courant = 0.0
         if case.reject_courant > 0:
             from .rejection import StepRejection
             self.rejection = StepRejection(self.state, self.n_fluid, case.reject_courant, case.courant)
@@ -516,15 +515,16 @@ class MPSSolver:
         retries = 0
         while True:
             info = self._attempt(dt, retries)
-            if info is not None:
+            if isinstance(info, StepInfo):
                 info.rejected = retries
                 return info
-            dt = self.rejection.retry_dt(dt, self._rejected_courant)
+            dt = self.rejection.retry_dt(dt, info)
             retries += 1
             self.rejection.rejected += 1
 
     def _attempt(self, dt: float, retries: int):
-        """One attempt at a step of ``dt`` (``step``); None where the step was rejected and the fluid restored."""
+        """One attempt at a step of ``dt`` (``step``): its StepInfo, or, where the step was rejected and the fluid
+        restored, the Courant number that rejected it."""
         c, tm = self.case, self.timer
         tm.start()
         if self.motion is not None:
@@ -575,9 +575,8 @@ class MPSSolver:
                 a = after if math.isfinite(after) else math.inf
                 after, gone = (float(v) for v in self.dist.comm.allreduce(np.array([a, float(excluded)]), "max"))
             if self.rejection.rejects(after, gone, retries):
-                self._rejected_courant = after if math.isfinite(after) else 2.0 * self.rejection.threshold
                 self.rejection.restore()
-                return None
+                return after if math.isfinite(after) else 2.0 * self.rejection.threshold
         self.last_vmax = vmax if math.isfinite(vmax) else 0.0
         rel = st["max_rel_speed"]
         self.last_rel_speed = rel if 0 <= rel < 3.0e38 else 0.0
