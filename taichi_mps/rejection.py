@@ -32,13 +32,13 @@ MAX_RETRIES = 3
 class StepRejection:
     def __init__(self, state, n_fluid: int, threshold: float, courant: float):
         self.s = state
-        self.nf = max(int(n_fluid), 1)
+        self.nf = int(n_fluid)            # 0 on a rank whose zone holds no fluid: nothing to copy
         self.threshold = float(threshold)
         self.courant = float(courant)
-        self.x = ti.Vector.field(state.dim, state.real, shape=self.nf)
-        self.v = ti.Vector.field(state.dim, state.real, shape=self.nf)
+        self.x = ti.Vector.field(state.dim, state.real, shape=max(self.nf, 1))
+        self.v = ti.Vector.field(state.dim, state.real, shape=max(self.nf, 1))
         self.has_ap = state.ap is not None
-        self.rejected = 0                 # steps taken again, over the run
+        self.rejected = 0                 # steps taken again in this session of the run
 
     @ti.kernel
     def save(self):
